@@ -1,0 +1,62 @@
+"""The Backend protocol: a world a search tree acts on (simulated bin or real robot)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol, runtime_checkable
+
+from primitives.types import Action, Observation
+
+Outcome = Literal["lifted", "moved", "nothing", "collision", "dropped"]
+
+
+@dataclass(frozen=True)
+class ActionResult:
+    """What one action did.
+
+    outcome: ``lifted`` (the grasped object left the bin in the gripper), ``moved``
+    (a push moved things), ``nothing`` (the action changed nothing, e.g. a failed
+    grasp), ``collision`` (the tool could not reach its pose), ``dropped`` (grasped, lost
+    on the way out). ``removed``: ids of every object that left the bin during the action
+    (the lifted one included). ``duration_s``: simulated or robot time of the action.
+    ``message``: why, in words a person can read in a trace.
+    """
+
+    action: Action
+    outcome: Outcome
+    removed: tuple[int, ...] = ()
+    lifted: int | None = None
+    duration_s: float = 0.0
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class BackendStatus:
+    """What the world says about the search: None where it cannot know (a real robot)."""
+
+    target_extracted: bool
+    target_in_bin: bool | None
+    objects_in_bin: int | None
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """A world: reset to a heap, look, act (asynchronously), report status."""
+
+    name: str
+
+    def reset(self, heap: object) -> None: ...
+
+    def observe(self) -> Observation: ...
+
+    def start(self, action: Action) -> None:
+        """Begin executing ``action``; returns at once."""
+        ...
+
+    def poll(self) -> ActionResult | None:
+        """The result of the running action, or None while it still runs."""
+        ...
+
+    def status(self) -> BackendStatus: ...
+
+    def close(self) -> None: ...

@@ -1,0 +1,183 @@
+"""Run one episode: tick a loaded tree against a backend until it succeeds or fails.
+
+One tick of the root is one look at the world (DESIGN.md, "Episode semantics"); the
+root's status is the episode's. The failing leaf names the failure mode: the last leaf
+ticked in the final tick that returned FAILURE and declares a ``FAILURE_MODE``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import py_trees
+
+from bt_search.leaf import Leaf
+from bt_search.loader import LoadedTree
+from bt_search.planning import GraspPlanner
+from bt_search.state import EpisodeState, StepRecord
+
+Status = py_trees.common.Status
+
+BLACKBOARD_KEYS = ("episode", "observation", "masks", "target_id", "priority", "action", "result")
+
+
+class FailureVisitor(py_trees.visitors.VisitorBase):
+    """Remembers, per tick, the last ticked leaf that failed with a declared failure mode."""
+
+    def __init__(self) -> None:
+        super().__init__(full=False)
+        self.failed: Leaf | None = None
+
+    def initialise(self) -> None:
+        self.failed = None
+
+    def run(self, behaviour: py_trees.behaviour.Behaviour) -> None:
+        if behaviour.status == Status.FAILURE and getattr(behaviour, "FAILURE_MODE", None):
+            self.failed = behaviour
+
+
+@dataclass
+class EpisodeResult:
+    """The outcome of one episode, as ``bt-search run --json`` prints it."""
+
+    tree: str
+    seed: int
+    heap_size: int
+    success: bool
+    failure_mode: str | None
+    failure_message: str
+    steps: list[StepRecord]
+    timing: dict[str, float]
+    target: int | None = None
+    target_visible_fraction: float | None = None
+    ticks: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.steps)
+
+    def action_counts(self) -> dict[str, int]:
+        counts = {"suction": 0, "parallel_jaw": 0, "push": 0}
+        for s in self.steps:
+            counts[s.primitive] = counts.get(s.primitive, 0) + 1
+        return counts
+
+    def to_json(self) -> dict:
+        return {
+            "tree": self.tree,
+            "seed": self.seed,
+            "heap_size": self.heap_size,
+            "success": self.success,
+            "failure_mode": self.failure_mode,
+            "failure_message": self.failure_message,
+            "n_actions": self.n_actions,
+            "actions": self.action_counts(),
+            "target": self.target,
+            "target_visible_fraction": self.target_visible_fraction,
+            "steps": [s.to_json() for s in self.steps],
+            "timing": {k: round(v, 4) for k, v in self.timing.items()},
+            **self.extra,
+        }
+
+
+def _reset_blackboard(state: EpisodeState) -> None:
+    for key in BLACKBOARD_KEYS:
+        py_trees.blackboard.Blackboard.set("/" + key, None)
+    py_trees.blackboard.Blackboard.set("/episode", state)
+
+
+def _rewards(steps: list[StepRecord], success: bool) -> None:
+    """R_t = v_{t+1} - v_t; after the last action v is 1 if the target is out, else 0."""
+    for t, step in enumerate(steps):
+        v_next = steps[t + 1].v_t if t + 1 < len(steps) else (1.0 if success else 0.0)
+        step.reward = v_next - step.v_t
+
+
+def run_episode(
+    tree: LoadedTree,
+    backend: object,
+    heap: object,
+    seed: int,
+    planner: GraspPlanner | None = None,
+    max_ticks: int | None = None,
+    on_tick: object = None,
+) -> EpisodeResult:
+    """Reset ``backend`` to ``heap`` and tick ``tree`` until the root succeeds or fails.
+
+    ``seed`` drives every random choice of the tree (random priority lists) and of the
+    backend's execution noise, so the same heap and seed reproduce the episode exactly.
+    ``max_ticks`` is a safety net for trees without a step guard (default 4N + 20 ticks;
+    hitting it is failure mode ``step_limit``). ``on_tick(tree, status)`` is called
+    after every tick (a live view or a trace hangs off it).
+    """
+    planner = planner or GraspPlanner()
+    t_start = time.perf_counter()
+    backend.reset(heap, seed=seed)
+    n = len(heap.models)
+    state = EpisodeState(heap_size=n, rng=np.random.default_rng([seed, 7]))
+    _reset_blackboard(state)
+    bt = py_trees.trees.BehaviourTree(tree.root)
+    visitor = FailureVisitor()
+    bt.visitors.append(visitor)
+    bt.setup(backend=backend, planner=planner)
+    timers0 = dict(getattr(backend, "timers", {}))
+    plan0 = planner.timers["planning"]
+    t_ticks = time.perf_counter()
+    max_ticks = max_ticks or 4 * n + 20
+    status = Status.RUNNING
+    ticks = 0
+    while ticks < max_ticks:
+        bt.tick()
+        ticks += 1
+        status = bt.root.status
+        if on_tick is not None:
+            on_tick(bt, status)
+        if status in (Status.SUCCESS, Status.FAILURE):
+            break
+    t_end = time.perf_counter()
+    timers = getattr(backend, "timers", {})
+    physics = timers.get("physics", 0.0) - timers0.get("physics", 0.0)
+    rendering = timers.get("rendering", 0.0) - timers0.get("rendering", 0.0)
+    planning = planner.timers["planning"] - plan0
+    perception = state.timers["perception"]
+    tick_time = t_end - t_ticks
+    success = status == Status.SUCCESS
+    failure_mode, message = None, ""
+    if not success:
+        if status == Status.RUNNING:
+            failure_mode, message = "step_limit", f"still running after {ticks} ticks"
+        elif visitor.failed is not None:
+            failure_mode = visitor.failed.FAILURE_MODE
+            message = f"{visitor.failed.name}: {visitor.failed.feedback_message}"
+        else:
+            failure_mode, message = "no_action", "the tree failed without a named failure mode"
+    _rewards(state.steps, success)
+    tree_s = max(0.0, tick_time - physics - rendering - planning - perception)
+    timing = {
+        "total": t_end - t_start,
+        "reset": t_ticks - t_start,
+        "physics": physics,
+        "rendering": rendering,
+        "planning": planning,
+        "perception": perception,
+        "tree": tree_s,
+    }
+    bt.root.stop(Status.INVALID)
+    target = getattr(heap, "target", None)
+    vis = getattr(heap, "visible_fraction", None)
+    return EpisodeResult(
+        tree=tree.name,
+        seed=seed,
+        heap_size=n,
+        success=success,
+        failure_mode=failure_mode,
+        failure_message=message,
+        steps=state.steps,
+        timing=timing,
+        target=target,
+        target_visible_fraction=(float(vis[target]) if vis is not None and target is not None else None),
+        ticks=ticks,
+    )

@@ -1,0 +1,20 @@
+"""The standard leaves (DESIGN.md, "Standard leaves"), registered by importing this package.
+
+Blackboard keys (the only way leaves talk to each other):
+
+=============  =====================================  ==========================
+key            value                                  written by
+=============  =====================================  ==========================
+episode        bt_search.state.EpisodeState           the episode runner
+observation    primitives.types.Observation           observe
+masks          tuple[ObjectMask, ...] (visible ones)  segment, recognize_target
+target_id      int | None                             recognize_target
+priority       tuple[int, ...] object ids             rank_objects
+action         Action | None                          plan_grasp, plan_push
+result         backends.base.ActionResult | None      execute
+=============  =====================================  ==========================
+"""
+
+from bt_search.leaves import conditions, execution, grasping, perception, pushing, ranking
+
+__all__ = ["conditions", "execution", "grasping", "perception", "pushing", "ranking"]

@@ -1,0 +1,72 @@
+"""Acting on the world: perform the planned action and record the timestep."""
+
+from __future__ import annotations
+
+import py_trees
+
+from bt_search.leaf import Leaf
+from bt_search.state import StepRecord
+
+Status = py_trees.common.Status
+
+
+class Execute(Leaf, leaf_name="execute"):
+    """Perform ``action`` on the backend and record it as one timestep.
+
+    RUNNING while the backend is still moving (a robot); SUCCESS when the action is done,
+    whatever it achieved (a grasp that slips is still a spent timestep; ``result`` and the
+    step record say what happened). FAILURE only if nothing was planned.
+    """
+
+    READS = ("episode", "observation", "action", "target_id")
+    WRITES = ("result", "action")
+
+    def initialise(self) -> None:
+        self._pending = None
+
+    def update(self) -> Status:
+        episode = self.bb.episode
+        if self._pending is None:
+            action = self.bb.action
+            if action is None:
+                self.feedback_message = "no action planned"
+                return Status.FAILURE
+            obs = self.bb.observation
+            target = self.bb.target_id
+            v_t = 0.0
+            if target is not None:
+                best, _ = self.services["planner"].best_grasp(obs, target)
+                v_t = best.quality if best is not None else 0.0
+            gt_target = obs.ground_truth.target_id if obs.ground_truth is not None else target
+            self._pending = (action, v_t, action.object_id == gt_target)
+            self.backend.start(action)
+        result = self.backend.poll()
+        if result is None:
+            self.feedback_message = f"{self._pending[0].primitive} running"
+            return Status.RUNNING
+        action, v_t, on_target = self._pending
+        self._pending = None
+        episode.steps.append(
+            StepRecord(
+                primitive=action.primitive,
+                object=action.object_id,
+                quality=float(action.quality),
+                outcome=result.outcome,
+                v_t=v_t,
+                target=on_target,
+                message=result.message,
+                action=action,
+                removed=tuple(result.removed),
+            )
+        )
+        episode.push_streak = episode.push_streak + 1 if action.primitive == "push" else 0
+        status = self.backend.status()
+        episode.target_extracted = bool(status.target_extracted)
+        episode.target_lost = status.target_in_bin is False and not status.target_extracted
+        self.bb.result = result
+        self.bb.action = None
+        self.feedback_message = (
+            f"{action.primitive} on object {action.object_id}: {result.outcome}"
+            + (f" ({result.message})" if result.message else "")
+        )
+        return Status.SUCCESS

@@ -1,0 +1,66 @@
+"""Grasp selection: the first qualifying grasp on the priority list (paper, Sec. IV)."""
+
+from __future__ import annotations
+
+import py_trees
+
+from bt_search.leaf import Arg, Leaf
+from bt_search.planning import GRASP_POLICIES, PLANNERS
+
+Status = py_trees.common.Status
+
+
+class PlanGrasp(Leaf, leaf_name="plan_grasp"):
+    """Walk the priority list; on each object take the better of the grasp policies.
+
+    The first grasp whose quality reaches t(o) is chosen: ``target_threshold`` for the
+    recognised target (t_thresh), ``threshold`` for every other object (t_thresh without
+    pushing, t_high with). SUCCESS: ``action`` holds the grasp. FAILURE: no object on the
+    list has a qualifying grasp (failure mode ``no_action``); the message says why.
+    """
+
+    ARGS = (
+        Arg("policies", list[str], list(GRASP_POLICIES), "grasp policies to ask, in order",
+            choices=GRASP_POLICIES),
+        Arg("threshold", float, 0.15, "t(o) for objects other than the target", minimum=0.0),
+        Arg("target_threshold", float, None, "t(o) for the target (default: threshold)",
+            minimum=0.0),
+        Arg("planner", str, "auto", "mesh: precomputed grasps (sim); image: GQ-CNN (robot)",
+            choices=PLANNERS),
+    )
+    READS = ("observation", "priority", "target_id")
+    WRITES = ("action",)
+    FAILURE_MODE = "no_action"
+
+    def update(self) -> Status:
+        obs = self.bb.observation
+        planner = self.services["planner"]
+        target = self.bb.target_id
+        t_other = self.args["threshold"]
+        t_target = self.args["target_threshold"]
+        t_target = t_other if t_target is None else t_target
+        policies = tuple(self.args["policies"])
+        best_seen: tuple[float, int] | None = None
+        for object_id in self.bb.priority:
+            grasp, _ = planner.best_grasp(obs, object_id, policies, self.args["planner"])
+            if grasp is None:
+                continue
+            t = t_target if object_id == target else t_other
+            if grasp.quality >= t:
+                self.bb.action = grasp
+                self.feedback_message = (
+                    f"{grasp.primitive} on object {object_id} quality {grasp.quality:.2f} >= {t:.2f}"
+                )
+                return Status.SUCCESS
+            if best_seen is None or grasp.quality > best_seen[0]:
+                best_seen = (grasp.quality, object_id)
+        self.bb.action = None
+        n = len(self.bb.priority)
+        if best_seen is None:
+            self.feedback_message = f"no collision-free grasp on any of {n} objects"
+        else:
+            self.feedback_message = (
+                f"no grasp reaches its threshold on {n} objects "
+                f"(best {best_seen[0]:.2f} on object {best_seen[1]})"
+            )
+        return Status.FAILURE

@@ -1,0 +1,102 @@
+"""Pictures of the bin: the colour image with masks, the target outlined, actions drawn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from primitives.geometry import project_points
+from primitives.types import Action, Observation, ParallelJawGrasp, Push, SuctionGrasp
+
+TARGET_BGR = (0, 215, 255)  # amber
+ACTION_BGR = (60, 60, 255)  # red
+TEXT_BGR = (255, 255, 255)
+
+
+def _pixels(obs: Observation, points: list, scale: float) -> list[tuple[int, int]]:
+    uv, _ = project_points(obs.K, obs.T_world_camera, np.asarray(points, dtype=float))
+    return [(int(round(u * scale)), int(round(v * scale))) for u, v in uv]
+
+
+def draw_action(img: np.ndarray, obs: Observation, action: Action, scale: float) -> None:
+    """Draw a grasp (jaws), a suction point (cup) or a push (arrow) onto ``img`` in place."""
+    if isinstance(action, ParallelJawGrasp):
+        c, a = np.asarray(action.center), np.asarray(action.axis)
+        half = a * action.width / 2
+        (p1, p2) = _pixels(obs, [c - half, c + half], scale)
+        cv2.line(img, p1, p2, ACTION_BGR, 2, cv2.LINE_AA)
+        perp = np.array([-a[1], a[0], 0.0]) * 0.008
+        for end in (c - half, c + half):
+            q1, q2 = _pixels(obs, [end - perp, end + perp], scale)
+            cv2.line(img, q1, q2, ACTION_BGR, 3, cv2.LINE_AA)
+    elif isinstance(action, SuctionGrasp):
+        (p,) = _pixels(obs, [action.point], scale)
+        cv2.circle(img, p, int(5 * scale), ACTION_BGR, 2, cv2.LINE_AA)
+        cv2.circle(img, p, 2, ACTION_BGR, -1)
+    elif isinstance(action, Push):
+        p1, p2 = _pixels(obs, [action.start, action.end], scale)
+        cv2.arrowedLine(img, p1, p2, ACTION_BGR, 2, cv2.LINE_AA, tipLength=0.15)
+
+
+def draw_observation(
+    obs: Observation,
+    target_id: int | None = None,
+    action: Action | None = None,
+    caption: str = "",
+    scale: float = 2.0,
+) -> np.ndarray:
+    """The colour image (BGR, upscaled) with each visible object outlined and the target
+    outlined thick; ``action`` drawn on top; ``caption`` along the top edge."""
+    img = cv2.cvtColor(obs.rgb, cv2.COLOR_RGB2BGR)
+    img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    if obs.ground_truth is not None:
+        target_id = obs.ground_truth.target_id if target_id is None else target_id
+        for o in obs.ground_truth.objects:
+            if not o.modal.any():
+                continue
+            m = cv2.resize(o.modal.astype(np.uint8), None, fx=scale, fy=scale,
+                           interpolation=cv2.INTER_NEAREST)
+            contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            is_target = o.id == target_id
+            colour = TARGET_BGR if is_target else (235, 235, 235)
+            cv2.drawContours(img, contours, -1, colour, 3 if is_target else 1, cv2.LINE_AA)
+            if is_target:
+                a = cv2.resize(o.amodal.astype(np.uint8), None, fx=scale, fy=scale,
+                               interpolation=cv2.INTER_NEAREST)
+                hidden, _ = cv2.findContours(a, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                _dashed(img, hidden, TARGET_BGR)
+    if action is not None:
+        draw_action(img, obs, action, scale)
+    if caption:
+        cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
+        cv2.putText(img, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, TEXT_BGR, 1,
+                    cv2.LINE_AA)
+    return img
+
+
+def _dashed(img: np.ndarray, contours: tuple, colour: tuple) -> None:
+    """The target's whole (amodal) silhouette as a dotted line: where it hides."""
+    for c in contours:
+        for i, (x, y) in enumerate(c[:, 0, :]):
+            if i % 4 == 0:
+                cv2.circle(img, (int(x), int(y)), 1, colour, -1)
+
+
+def contact_sheet(images: list[np.ndarray], columns: int = 4) -> np.ndarray:
+    """Tile equally sized images into one picture, left to right, top to bottom."""
+    h, w = images[0].shape[:2]
+    rows = (len(images) + columns - 1) // columns
+    sheet = np.zeros((rows * h, min(columns, len(images)) * w, 3), np.uint8)
+    for i, im in enumerate(images):
+        r, c = divmod(i, columns)
+        sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = im
+    return sheet
+
+
+def write_png(path: Path, img: np.ndarray) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"could not write {path}")
+    return path

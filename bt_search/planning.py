@@ -1,0 +1,164 @@
+"""The planning service the leaves share: grasp and push policies over one observation.
+
+``GraspPlanner`` is handed to every leaf by ``tree.setup(planner=...)``. It turns an
+observation into the inputs of the pure policies in ``primitives`` (a heightmap of the
+bin, an object's mesh and pose, its visible pixels) and memoises per observation, so
+that ``plan_grasp``, ``plan_push`` and the reward bookkeeping of ``execute`` ask for the
+same grasp only once per timestep.
+
+``method="mesh"`` is the paper's simulation planner (precomputed grasps on the object's
+mesh, at its ground-truth pose, filtered for collisions against the observed heightmap);
+``method="image"`` (GQ-CNN on depth) belongs to the learned pipeline and is not built yet.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from primitives.geometry import deproject_depth
+from primitives.grasp_database import GraspDatabase
+from primitives.grasp_parallel_jaw import ParallelJawSpec, plan_parallel_jaw
+from primitives.grasp_suction import SuctionSpec, plan_suction
+from primitives.heightmap import Heightmap, heightmap_from_depth
+from primitives.push import PushSpec, plan_push
+from bt_search.state import SearchError
+from primitives.types import Action, ObjectMask, Observation, Push
+
+GRASP_POLICIES = ("suction", "parallel_jaw")
+PLANNERS = ("auto", "mesh", "image")
+
+
+class PlannerUnavailable(SearchError):
+    """A planner was asked for that this observation or build cannot provide."""
+
+
+def resolve_planner(planner: str, obs: Observation) -> str:
+    """``auto`` -> ``mesh`` where the backend gives ground truth, else ``image``."""
+    if planner == "auto":
+        return "mesh" if obs.ground_truth is not None else "image"
+    return planner
+
+
+class GraspPlanner:
+    """Grasp and push planning for one episode's observations, memoised per observation."""
+
+    def __init__(
+        self,
+        database: GraspDatabase | None = None,
+        parallel_jaw: ParallelJawSpec | None = None,
+        suction: SuctionSpec | None = None,
+        push: PushSpec | None = None,
+        heightmap_resolution: float = 0.003,
+        cache_dir: Path | None = None,
+    ) -> None:
+        self.parallel_jaw_spec = parallel_jaw or ParallelJawSpec()
+        self.suction_spec = suction or SuctionSpec()
+        self.push_spec = push or PushSpec()
+        self.database = database or GraspDatabase(
+            cache_dir=cache_dir, parallel_jaw=self.parallel_jaw_spec, suction=self.suction_spec
+        )
+        self.resolution = heightmap_resolution
+        self.timers: dict[str, float] = defaultdict(float)
+        self._obs: Observation | None = None
+        self._heightmap: Heightmap | None = None
+        self._grasps: dict[tuple[int, str, str], tuple[Action | None, str]] = {}
+
+    # -- per-observation memo -------------------------------------------------------
+    def _for(self, obs: Observation) -> None:
+        if obs is not self._obs:
+            self._obs = obs
+            self._heightmap = None
+            self._grasps = {}
+
+    def heightmap(self, obs: Observation) -> Heightmap:
+        """The bin as a top-surface heightmap (walls included), built once per observation."""
+        self._for(obs)
+        if self._heightmap is None:
+            t0 = time.perf_counter()
+            xmin, xmax, ymin, ymax = obs.bin.bounds
+            m = obs.bin.wall_thickness + 0.02
+            self._heightmap = heightmap_from_depth(
+                obs.depth,
+                obs.K,
+                obs.T_world_camera,
+                (xmin - m, xmax + m, ymin - m, ymax + m),
+                resolution=self.resolution,
+                floor_z=obs.bin.floor_z,
+            )
+            self.timers["planning"] += time.perf_counter() - t0
+        return self._heightmap
+
+    # -- grasps ---------------------------------------------------------------------
+    def grasp(
+        self, obs: Observation, object_id: int, policy: str, planner: str = "auto"
+    ) -> tuple[Action | None, str]:
+        """The best grasp of one policy on one object now, or None and the reason."""
+        method = resolve_planner(planner, obs)
+        self._for(obs)
+        key = (object_id, policy, method)
+        if key in self._grasps:
+            return self._grasps[key]
+        if method == "image":
+            raise PlannerUnavailable(
+                "planner 'image' (GQ-CNN on depth) needs the learned grasp networks, which are "
+                "not part of this build; use planner: mesh on a simulated backend"
+            )
+        gt = obs.ground_truth
+        if gt is None:
+            raise PlannerUnavailable("planner 'mesh' needs ground-truth poses (a simulated bin)")
+        hm = self.heightmap(obs)
+        t0 = time.perf_counter()
+        o = gt.by_id(object_id)
+        if policy == "parallel_jaw":
+            grasps = self.database.parallel_jaw(o.mesh)
+            result = plan_parallel_jaw(grasps, o.pose, hm, object_id, spec=self.parallel_jaw_spec)
+        elif policy == "suction":
+            grasps = self.database.suction(o.mesh)
+            result = plan_suction(
+                grasps, o.pose, o.mass, hm, object_id, spec=self.suction_spec, seed=object_id
+            )
+        else:
+            raise ValueError(f"unknown grasp policy {policy!r}")
+        self.timers["planning"] += time.perf_counter() - t0
+        self._grasps[key] = result
+        return result
+
+    def best_grasp(
+        self,
+        obs: Observation,
+        object_id: int,
+        policies: tuple[str, ...] = GRASP_POLICIES,
+        planner: str = "auto",
+    ) -> tuple[Action | None, str]:
+        """The better of the policies' grasps on one object (the paper's action selector)."""
+        best: Action | None = None
+        reasons = []
+        for policy in policies:
+            action, reason = self.grasp(obs, object_id, policy, planner)
+            if action is None:
+                reasons.append(f"{policy}: {reason}")
+            elif best is None or action.quality > best.quality:
+                best = action
+        return best, "; ".join(reasons) if best is None else ""
+
+    # -- pushes ---------------------------------------------------------------------
+    def push(self, obs: Observation, mask: ObjectMask) -> tuple[Push | None, str]:
+        """The paper's push on one object: through its centre of mass towards the freest point."""
+        hm = self.heightmap(obs)
+        t0 = time.perf_counter()
+        points = deproject_depth(obs.depth, obs.K, obs.T_world_camera)[mask.mask]
+        points = points[np.isfinite(points).all(axis=1)]
+        if len(points) == 0:
+            return None, "no depth on the object's visible pixels"
+        if obs.ground_truth is not None:
+            com = obs.ground_truth.by_id(mask.id).pose[:3, 3]
+        else:
+            com = points.mean(axis=0)
+        footprint = points[:: max(1, len(points) // 400), :2]
+        result = plan_push(mask.id, com, footprint, hm, obs.bin, spec=self.push_spec)
+        self.timers["planning"] += time.perf_counter() - t0
+        return result

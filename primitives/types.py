@@ -1,0 +1,194 @@
+"""Shared value types: observations, object masks and the paper's three actions.
+
+Everything is in SI units and world coordinates (metres, radians) unless a name says
+otherwise. Vectors are stored as tuples of floats so that the frozen dataclasses stay
+hashable, comparable and JSON-friendly; use ``np.asarray`` to compute with them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+import numpy as np
+
+Vec3 = tuple[float, float, float]
+Primitive = Literal["parallel_jaw", "suction", "push"]
+PRIMITIVES: tuple[Primitive, ...] = ("suction", "parallel_jaw", "push")
+
+
+def vec3(v: object) -> Vec3:
+    """A 3-vector as a tuple of Python floats (for the frozen action types)."""
+    a = np.asarray(v, dtype=float).reshape(3)
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """A triangle mesh in its object frame (origin at the centre of mass), metres.
+
+    ``vertices`` (V,3) float64, ``faces`` (F,3) int64. ``key`` names the model in the
+    object set and is what per-model caches (grasp databases) are keyed by.
+    """
+
+    key: str
+    vertices: np.ndarray = field(repr=False, compare=False)
+    faces: np.ndarray = field(repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class BinGeometry:
+    """The bin the heap lies in: an open box, axis-aligned in the world frame.
+
+    ``center`` is the centre of the inner floor surface; ``inner_size`` the inner
+    (x, y) extent; ``wall_height`` the height of the rim above the floor.
+    """
+
+    center: Vec3 = (0.0, 0.0, 0.0)
+    inner_size: tuple[float, float] = (0.40, 0.30)
+    wall_height: float = 0.10
+    wall_thickness: float = 0.01
+
+    @property
+    def floor_z(self) -> float:
+        return self.center[2]
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """Inner (xmin, xmax, ymin, ymax) of the bin."""
+        cx, cy, _ = self.center
+        hx, hy = self.inner_size[0] / 2, self.inner_size[1] / 2
+        return (cx - hx, cx + hx, cy - hy, cy + hy)
+
+    def contains(self, p: object, margin: float = 0.0) -> bool:
+        """Whether world point ``p`` is inside the bin's inner volume (xy), above its floor."""
+        x, y, z = np.asarray(p, dtype=float).reshape(3)
+        xmin, xmax, ymin, ymax = self.bounds
+        return (
+            xmin - margin <= x <= xmax + margin
+            and ymin - margin <= y <= ymax + margin
+            and z >= self.floor_z - 0.05
+        )
+
+
+@dataclass(frozen=True)
+class ObjectState:
+    """Ground truth for one object in simulation: what a robot would not know."""
+
+    id: int
+    model: str
+    pose: np.ndarray = field(repr=False, compare=False)  # (4,4) T_world_object
+    modal: np.ndarray = field(repr=False, compare=False)  # (H,W) bool, visible pixels
+    amodal: np.ndarray = field(repr=False, compare=False)  # (H,W) bool, whole silhouette
+    mesh: Mesh = field(repr=False, compare=False)
+    mass: float = 0.1
+
+    @property
+    def visible_fraction(self) -> float:
+        a = int(self.amodal.sum())
+        return float(self.modal.sum()) / a if a else 0.0
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Full state of the simulated bin at the moment of an observation."""
+
+    objects: tuple[ObjectState, ...]
+    target_id: int | None
+
+    def by_id(self, object_id: int) -> ObjectState:
+        for o in self.objects:
+            if o.id == object_id:
+                return o
+        raise KeyError(object_id)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One look at the bin from the overhead camera.
+
+    rgb (H,W,3) uint8; depth (H,W) float32 metres along the optical axis; K (3,3)
+    intrinsics in pixels; T_world_camera (4,4) camera pose (OpenCV convention: x right,
+    y down, z forward). ``bin`` is the known workspace. ``ground_truth`` only in sim.
+    """
+
+    rgb: np.ndarray = field(repr=False)
+    depth: np.ndarray = field(repr=False)
+    K: np.ndarray = field(repr=False)
+    T_world_camera: np.ndarray = field(repr=False)
+    bin: BinGeometry = BinGeometry()
+    ground_truth: GroundTruth | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class ObjectMask:
+    """One segmented object: a boolean image mask and what the ranking needs of it.
+
+    ``centroid`` is (u, v) in pixels; ``area`` the visible area in pixels; ``score``
+    the target recognition confidence in [0, 1].
+    """
+
+    id: int
+    mask: np.ndarray = field(repr=False, compare=False)
+    area: int = 0
+    centroid: tuple[float, float] = (0.0, 0.0)
+    score: float = 0.0
+
+    @staticmethod
+    def from_mask(object_id: int, mask: np.ndarray, score: float = 0.0) -> ObjectMask:
+        vs, us = np.nonzero(mask)
+        c = (float(us.mean()), float(vs.mean())) if len(us) else (0.0, 0.0)
+        return ObjectMask(object_id, mask, int(len(us)), c, float(score))
+
+
+@dataclass(frozen=True)
+class ParallelJawGrasp:
+    """A parallel-jaw grasp: jaw centre, closing axis (unit), approach (unit), opening width."""
+
+    primitive: ClassVar[Primitive] = "parallel_jaw"
+    object_id: int
+    center: Vec3
+    axis: Vec3
+    approach: Vec3 = (0.0, 0.0, -1.0)
+    width: float = 0.05
+    quality: float = 0.0
+
+    @property
+    def phi(self) -> float:
+        """Angle of the grasp axis in the table plane (radians)."""
+        return math.atan2(self.axis[1], self.axis[0])
+
+
+@dataclass(frozen=True)
+class SuctionGrasp:
+    """A suction grasp: contact point and approach direction (unit, pointing into the surface)."""
+
+    primitive: ClassVar[Primitive] = "suction"
+    object_id: int
+    point: Vec3
+    approach: Vec3 = (0.0, 0.0, -1.0)
+    quality: float = 0.0
+
+    @property
+    def phi(self) -> float:
+        return math.atan2(self.approach[1], self.approach[0])
+
+    @property
+    def theta(self) -> float:
+        """Angle between the approach axis and straight down (radians)."""
+        return math.acos(max(-1.0, min(1.0, -self.approach[2])))
+
+
+@dataclass(frozen=True)
+class Push:
+    """A linear push of the closed gripper from ``start`` to ``end`` (world, metres)."""
+
+    primitive: ClassVar[Primitive] = "push"
+    object_id: int
+    start: Vec3
+    end: Vec3
+    quality: float = 0.0
+
+
+Action = ParallelJawGrasp | SuctionGrasp | Push

@@ -1,0 +1,52 @@
+"""Shared fixtures: one pybullet backend per test process, a grasp cache per session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import py_trees
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+TREES = ROOT / "trees"
+PAPER_TREES = ["random", "preempted_random", "preempted_random_push", "largest_first",
+               "largest_first_push"]
+
+
+@pytest.fixture(scope="session")
+def grasp_cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("grasps")
+
+
+@pytest.fixture(scope="session")
+def backend():
+    from backends import get_backend
+
+    b = get_backend("pybullet")
+    yield b
+    b.close()
+
+
+@pytest.fixture()
+def planner(grasp_cache):
+    from bt_search.planning import GraspPlanner
+
+    return GraspPlanner(cache_dir=grasp_cache)
+
+
+@pytest.fixture()
+def episode_state():
+    """A fresh blackboard with an EpisodeState on it (N = 5)."""
+    from bt_search.episode import _reset_blackboard
+    from bt_search.state import EpisodeState
+
+    state = EpisodeState(heap_size=5, rng=np.random.default_rng(0))
+    _reset_blackboard(state)
+    return state
+
+
+def tick(leaf: py_trees.behaviour.Behaviour) -> py_trees.common.Status:
+    """Tick one behaviour once and return its status."""
+    leaf.tick_once()
+    return leaf.status

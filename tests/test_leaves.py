@@ -1,0 +1,147 @@
+"""Each standard leaf's statuses, on a real simulated bin where the leaf looks at one."""
+
+from __future__ import annotations
+
+import py_trees
+import pytest
+from conftest import tick
+
+from backends.base import BackendStatus
+from bt_search.leaf import get_leaf
+from primitives.types import Push
+
+S = py_trees.common.Status
+BB = py_trees.blackboard.Blackboard
+
+
+def make(name: str, backend=None, planner=None, **args):
+    leaf = get_leaf(name)(**args)
+    leaf.setup(backend=backend, planner=planner)
+    return leaf
+
+
+class FixedStatus:
+    """A world that only answers status(): enough for the termination conditions."""
+
+    def __init__(self, extracted: bool, in_bin: bool | None) -> None:
+        self._s = BackendStatus(extracted, in_bin, 3)
+
+    def status(self) -> BackendStatus:
+        return self._s
+
+
+def test_every_standard_leaf_is_registered():
+    from bt_search.leaf import registry
+
+    names = set(registry())
+    assert {
+        "observe", "segment", "recognize_target", "rank_objects", "plan_grasp", "plan_push",
+        "execute", "target_extracted", "target_visible", "target_in_bin", "within_step_limit",
+        "push_streak_below",
+    } <= names
+
+
+def test_within_step_limit(episode_state):
+    leaf = make("within_step_limit", per_object=2)
+    assert tick(leaf) == S.SUCCESS
+    episode_state.steps.extend([object()] * 9)  # 9 < 2 * 5
+    assert tick(leaf) == S.SUCCESS
+    episode_state.steps.append(object())  # 10 = 2N
+    assert tick(leaf) == S.FAILURE
+    assert leaf.FAILURE_MODE == "step_limit"
+    fixed = make("within_step_limit", max=20)
+    assert tick(fixed) == S.SUCCESS
+
+
+def test_push_streak_below(episode_state):
+    leaf = make("push_streak_below", max=3)
+    for streak, want in [(0, S.SUCCESS), (2, S.SUCCESS), (3, S.FAILURE)]:
+        episode_state.push_streak = streak
+        assert tick(leaf) == want
+    assert leaf.FAILURE_MODE == "push_streak"
+
+
+@pytest.mark.parametrize(
+    ("extracted", "in_bin", "want_extracted", "want_in_bin"),
+    [(False, True, S.FAILURE, S.SUCCESS), (True, False, S.SUCCESS, S.SUCCESS),
+     (False, False, S.FAILURE, S.FAILURE), (False, None, S.FAILURE, S.SUCCESS)],
+)
+def test_target_conditions(episode_state, extracted, in_bin, want_extracted, want_in_bin):
+    world = FixedStatus(extracted, in_bin)
+    assert tick(make("target_extracted", world)) == want_extracted
+    leaf = make("target_in_bin", world)
+    assert tick(leaf) == want_in_bin
+    assert leaf.FAILURE_MODE == "target_lost"
+
+
+def test_perception_and_ranking_on_a_real_heap(backend, planner, episode_state):
+    heap = backend.generate_heap(6, seed=3)
+    backend.reset(heap)
+    assert tick(make("observe", backend)) == S.SUCCESS
+    obs = BB.get("/observation")
+    assert obs.depth.shape == obs.rgb.shape[:2]
+    assert tick(make("segment", backend, method="auto")) == S.SUCCESS
+    masks = BB.get("/masks")
+    assert masks and all(m.area >= 30 for m in masks)
+    assert tick(make("recognize_target", backend, threshold=0.9)) == S.SUCCESS
+    target = BB.get("/target_id")
+    visible = {m.id for m in masks}
+    assert target == (heap.target if heap.target in visible else None)
+    assert tick(make("target_visible")) == (S.SUCCESS if target is not None else S.FAILURE)
+
+    assert tick(make("rank_objects", order="largest_first", target_first=False)) == S.SUCCESS
+    areas = {m.id: m.area for m in masks}
+    ranked = BB.get("/priority")
+    assert [areas[i] for i in ranked] == sorted(areas.values(), reverse=True)
+    assert tick(make("rank_objects", order="random", target_first=True)) == S.SUCCESS
+    ranked = BB.get("/priority")
+    assert sorted(ranked) == sorted(visible)
+    if target is not None:
+        assert ranked[0] == target
+    BB.set("/masks", ())
+    assert tick(make("rank_objects")) == S.FAILURE
+
+
+def test_plan_grasp_thresholds_and_execute(backend, planner, episode_state):
+    heap = backend.generate_heap(5, seed=11)
+    backend.reset(heap)
+    for name, args in [("observe", {}), ("segment", {}), ("recognize_target", {}),
+                       ("rank_objects", {})]:
+        assert tick(make(name, backend, planner, **args)) == S.SUCCESS
+    # an impossible threshold: nothing qualifies -> FAILURE naming the best quality seen
+    strict = make("plan_grasp", backend, planner, threshold=1.01)
+    assert tick(strict) == S.FAILURE
+    assert "no" in strict.feedback_message
+    assert BB.get("/action") is None
+    loose = make("plan_grasp", backend, planner, threshold=0.15, target_threshold=0.15)
+    assert tick(loose) == S.SUCCESS
+    action = BB.get("/action")
+    assert action.quality >= 0.15 and action.object_id in BB.get("/priority")
+    n_before = backend.status().objects_in_bin
+    execute = make("execute", backend, planner)
+    assert tick(execute) == S.SUCCESS
+    step = episode_state.steps[-1]
+    assert step.primitive == action.primitive and step.object == action.object_id
+    assert BB.get("/result").outcome in ("lifted", "nothing", "collision", "dropped")
+    if BB.get("/result").outcome == "lifted":
+        assert backend.status().objects_in_bin == n_before - 1
+    assert episode_state.push_streak == 0
+    # execute with nothing planned fails
+    assert tick(make("execute", backend, planner)) == S.FAILURE
+
+
+def test_plan_push_and_streak(backend, planner, episode_state):
+    heap = backend.generate_heap(6, seed=5)
+    backend.reset(heap)
+    for name in ["observe", "segment", "recognize_target", "rank_objects"]:
+        tick(make(name, backend, planner))
+    leaf = make("plan_push", backend, planner)
+    status = tick(leaf)
+    if status == S.SUCCESS:
+        push = BB.get("/action")
+        assert isinstance(push, Push) and push.quality == 1.0
+        assert tick(make("execute", backend, planner)) == S.SUCCESS
+        assert episode_state.push_streak == 1
+        assert episode_state.steps[-1].primitive == "push"
+    else:
+        assert "push" in leaf.feedback_message
