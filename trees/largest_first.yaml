@@ -1,5 +1,5 @@
 name: largest_first
-description: Largest-First: the target first, the others by visible area (paper, Sec. V)
+description: "Largest-First: the target first, the others by visible area (paper, Sec. V)"
 params:
   t_thresh: 0.15      # grasp threshold for every object (paper, sim)
   t_r: 0.9            # target recognition threshold

@@ -1,5 +1,5 @@
 name: preempted_random
-description: Preempted Random: the target first, the others in random order (paper, Sec. V)
+description: "Preempted Random: the target first, the others in random order (paper, Sec. V)"
 params:
   t_thresh: 0.15      # grasp threshold for every object (paper, sim)
   t_r: 0.9            # target recognition threshold

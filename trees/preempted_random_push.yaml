@@ -1,5 +1,5 @@
 name: preempted_random_push
-description: Preempted Random with pushing (paper, Sec. V)
+description: "Preempted Random with pushing (paper, Sec. V)"
 params:
   t_thresh: 0.15      # grasp threshold for the target (paper, sim)
   t_high: 0.30        # grasp threshold for other objects when pushing is allowed

@@ -1,5 +1,5 @@
 name: random
-description: Random search: objects in random order, no preference for the target (paper, Sec. V)
+description: "Random search: objects in random order, no preference for the target (paper, Sec. V)"
 params:
   t_thresh: 0.15      # grasp threshold for every object (paper, sim)
   t_r: 0.9            # target recognition threshold

@@ -53,6 +53,8 @@ DENSITY = (400.0, 800.0)
 MASS_RANGE = (0.02, 0.5)
 """Masses are clipped into this range (kg)."""
 N_RANDOM_URDFS = 1000
+BROKEN_RANDOM_URDFS = frozenset({168})
+"""random_urdfs whose .obj has no usable vertices (168: every vertex is NaN); left out."""
 PROCEDURAL_FAMILIES = ("box", "cylinder", "capsule", "ellipsoid", "cone", "book", "pen")
 PER_FAMILY = 100
 
@@ -247,6 +249,8 @@ class ObjectSet:
         keys: list[str] = []
         if self._urdf_dir is not None:
             for i in range(n_random_urdfs):
+                if i in BROKEN_RANDOM_URDFS:
+                    continue
                 if (self._urdf_dir / f"{i:03d}" / f"{i:03d}.obj").is_file():
                     keys.append(f"random_urdfs/{i:03d}")
         for family in PROCEDURAL_FAMILIES:
@@ -261,7 +265,7 @@ class ObjectSet:
     @staticmethod
     @functools.cache
     def default() -> ObjectSet:
-        """The full set (1000 random_urdfs + 700 procedural), shared within a process."""
+        """The full set (999 random_urdfs + 700 procedural), shared within a process."""
         return ObjectSet()
 
     def __len__(self) -> int:
@@ -321,9 +325,8 @@ class ObjectSet:
         hull = _to_principal_frame(_hull(points))
         extents = hull.extents
         if needs_size or not _within_sizes(extents):
-            hull.apply_scale(1.0)  # keep trimesh caches consistent before the transform
-            T = np.diag(np.append(_fit_scale(extents, rng), 1.0))
-            hull = _to_principal_frame(trimesh.Trimesh(hull.vertices @ T[:3, :3], hull.faces))
+            scaled = np.asarray(hull.vertices) * _fit_scale(extents, rng)
+            hull = _to_principal_frame(trimesh.Trimesh(scaled, np.asarray(hull.faces)))
         density = rng.uniform(*DENSITY)
         mass = float(np.clip(hull.volume * density, *MASS_RANGE))
         inertia = np.diag(hull.moment_inertia) * (mass / hull.volume)

@@ -1,0 +1,194 @@
+"""The overhead RGB-D camera: pinhole intrinsics, OpenCV pose, pybullet rendering, masks.
+
+Conventions. ``K`` is the usual pinhole matrix with pixel centres at integer coordinates
+(pixel (u, v) covers [u - 0.5, u + 0.5] x [v - 0.5, v + 0.5]); ``T_world_camera`` is the
+camera pose with x right, y down, z forward (OpenCV). The OpenGL projection handed to
+pybullet is built from K so that a world point projected with K and T_world_camera lands
+on the pixel pybullet draws it on.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import pybullet as p
+
+from primitives.types import BinGeometry
+
+_EYE_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera frame -> OpenGL eye frame
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera: ``K`` (3,3) pixels, ``T_world_camera`` (4,4), image size, clip planes.
+
+    ``near``/``far`` (metres) bound the depth that pybullet can render.
+    """
+
+    width: int
+    height: int
+    K: np.ndarray = field(repr=False)
+    T_world_camera: np.ndarray = field(repr=False)
+    near: float = 0.05
+    far: float = 2.0
+
+    @staticmethod
+    def overhead(
+        bin: BinGeometry,
+        width: int = 320,
+        height: int = 240,
+        height_above_floor: float = 0.75,
+        margin: float = 0.01,
+    ) -> Camera:
+        """A camera above the bin's floor centre looking straight down.
+
+        Square pixels; the focal length is the largest for which the bin's outer rim (walls
+        included), grown by ``margin`` metres, fits in the image.
+        """
+        cx_w, cy_w, z0 = bin.center
+        hx = bin.inner_size[0] / 2 + bin.wall_thickness + margin
+        hy = bin.inner_size[1] / 2 + bin.wall_thickness + margin
+        d = height_above_floor - bin.wall_height  # camera to the rim plane
+        f = min((width / 2) * d / hx, (height / 2) * d / hy)
+        K = np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+        T = np.eye(4)
+        T[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+        T[:3, 3] = (cx_w, cy_w, z0 + height_above_floor)
+        return Camera(width, height, K, T)
+
+    # ---- OpenGL matrices for pybullet --------------------------------------------------
+
+    @property
+    def view_matrix(self) -> list[float]:
+        """World -> OpenGL eye transform, column-major (16 floats), as pybullet wants."""
+        T_eye_world = _EYE_FROM_CV @ np.linalg.inv(self.T_world_camera)
+        return T_eye_world.flatten(order="F").tolist()
+
+    @property
+    def projection_matrix(self) -> list[float]:
+        """OpenGL projection equivalent to K (column-major, 16 floats)."""
+        W, H = self.width, self.height
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        n, f = self.near, self.far
+        P = np.zeros((4, 4))
+        P[0, 0] = 2 * fx / W
+        # An exact OpenGL equivalent of K would use (cx + 0.5) and (cy + 0.5): pixel edges
+        # at half-integers. TinyRenderer samples coverage at the pixel's lower-left corner
+        # of its bottom-up raster instead of its centre, which moves the drawn image by half
+        # a pixel in u and v; the principal point below is shifted to cancel that, so the
+        # rendered pixels match K (checked in tests/test_pybullet_backend.py).
+        P[0, 2] = 1 - 2 * cx / W
+        P[1, 1] = 2 * fy / H
+        P[1, 2] = 2 * (cy + 1.0) / H - 1
+        P[2, 2] = -(f + n) / (f - n)
+        P[2, 3] = -2 * f * n / (f - n)
+        P[3, 2] = -1.0
+        return P.flatten(order="F").tolist()
+
+    # ---- rendering ---------------------------------------------------------------------
+
+    def render(self, client: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Render with pybullet's TinyRenderer.
+
+        Returns rgb (H,W,3) uint8, depth (H,W) float32 metres along the optical axis, and
+        seg (H,W) int32 body id per pixel (-1 where nothing was drawn).
+        """
+        _, _, rgba, zbuf, seg = p.getCameraImage(
+            self.width,
+            self.height,
+            viewMatrix=self.view_matrix,
+            projectionMatrix=self.projection_matrix,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=0,
+            lightDirection=(0.3, 0.4, 1.0),
+            physicsClientId=client,
+        )
+        shape = (self.height, self.width)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(shape + (4,))[:, :, :3].copy()
+        zb = np.asarray(zbuf, dtype=np.float64).reshape(shape)
+        n, f = self.near, self.far
+        depth = (f * n / (f - (f - n) * zb)).astype(np.float32)
+        seg = np.asarray(seg, dtype=np.int32).reshape(shape)
+        return rgb, depth, seg
+
+    # ---- geometry ----------------------------------------------------------------------
+
+    def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates (N,2) (u, v) and depths (N,) m of world points (N,3)."""
+        P = np.asarray(points_world, dtype=float).reshape(-1, 3)
+        T_cw = np.linalg.inv(self.T_world_camera)
+        Pc = P @ T_cw[:3, :3].T + T_cw[:3, 3]
+        z = Pc[:, 2]
+        uv = (Pc[:, :2] / z[:, None]) * np.diag(self.K)[:2] + self.K[:2, 2]
+        return uv, z
+
+    def silhouette(self, points_world: np.ndarray) -> np.ndarray:
+        """(H,W) bool: the pixels whose centres lie inside the projected points' 2-D hull.
+
+        For a convex solid given by its vertices this is exactly its amodal mask, drawn with
+        the same coverage rule as the renderer (pixel centre inside), so an unoccluded
+        object's amodal mask equals its modal mask pixel for pixel. (cv2.fillConvexPoly
+        would also colour every pixel the outline touches: about half a pixel too wide.)
+        """
+        H, W = self.height, self.width
+        mask = np.zeros((H, W), dtype=bool)
+        uv, z = self.project(points_world)
+        if len(uv) < 3 or np.any(z <= 0):
+            return mask
+        hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+        u0 = max(int(np.floor(hull[:, 0].min())), 0)
+        u1 = min(int(np.ceil(hull[:, 0].max())), W - 1)
+        v0 = max(int(np.floor(hull[:, 1].min())), 0)
+        v1 = min(int(np.ceil(hull[:, 1].max())), H - 1)
+        if len(hull) < 3 or u0 > u1 or v0 > v1:
+            return mask
+        vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+        a = hull
+        b = np.roll(hull, -1, axis=0)
+        # cross((b - a), (pixel - a)) has one sign inside for an ordered convex polygon
+        cross = (b[:, 0] - a[:, 0])[:, None, None] * (vv[None] - a[:, 1, None, None]) - (
+            b[:, 1] - a[:, 1]
+        )[:, None, None] * (uu[None] - a[:, 0, None, None])
+        inside = np.all(cross >= 0, axis=0) | np.all(cross <= 0, axis=0)
+        mask[v0 : v1 + 1, u0 : u1 + 1] = inside
+        return mask
+
+
+@dataclass
+class Frame:
+    """One rendering: images plus per-object modal/amodal masks (object id -> (H,W) bool)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    seg: np.ndarray
+    modal: dict[int, np.ndarray]
+    amodal: dict[int, np.ndarray]
+
+
+def render_frame(
+    camera: Camera,
+    client: int,
+    bodies: dict[int, int],
+    vertices_world: dict[int, np.ndarray],
+    timers: dict[str, float] | None = None,
+) -> Frame:
+    """Render and build masks for the objects in ``bodies`` (object id -> body id).
+
+    Modal masks come from the segmentation buffer; amodal masks from the projected hull
+    vertices (``vertices_world``, object id -> (V,3)), united with the modal mask so that
+    modal <= amodal holds pixel by pixel despite rasterisation differences at the edges.
+    """
+    t0 = time.perf_counter()
+    rgb, depth, seg = camera.render(client)
+    modal: dict[int, np.ndarray] = {}
+    amodal: dict[int, np.ndarray] = {}
+    for oid, body in bodies.items():
+        m = seg == body
+        modal[oid] = m
+        amodal[oid] = camera.silhouette(vertices_world[oid]) | m
+    if timers is not None:
+        timers["rendering"] = timers.get("rendering", 0.0) + time.perf_counter() - t0
+    return Frame(rgb, depth, seg, modal, amodal)

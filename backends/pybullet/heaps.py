@@ -1,0 +1,255 @@
+"""Heaps: N objects dropped one by one into the bin, at rest, with the most occluded as target.
+
+As in the paper's appendix (Simulated Heap Generation): sample N models, a heap centre
+near the bin centre and planar offsets around it; drop the objects one at a time from a
+fixed height, letting everything come to rest after each; render modal and amodal masks
+and choose as target the object with the smallest modal/amodal area ratio.
+
+All random choices come from ``np.random.default_rng(seed)``, so a seed gives the same heap
+bit for bit (pybullet is deterministic for the same sequence of calls).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pybullet as p
+
+from backends.pybullet.camera import Camera, render_frame
+from backends.pybullet.objects import ObjectSet, SplitQuery
+from backends.pybullet.world import World
+
+HEAP_FORMAT = "bt_search.heap/1"
+
+
+@dataclass(frozen=True, eq=False)
+class Heap:
+    """A heap at rest: which models, where, and which one is the target.
+
+    ``poses`` (N,7): position (m) and quaternion (x, y, z, w) of each object's centre of
+    mass frame in the world; ``target`` index into ``models``; ``visible_fraction`` the
+    modal/amodal area ratio of each object at rest (empty if unknown). Equality compares
+    poses bit for bit.
+    """
+
+    seed: int
+    models: tuple[str, ...]
+    poses: np.ndarray = field(repr=False)
+    target: int
+    visible_fraction: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        poses = np.array(self.poses, dtype=np.float64).reshape(-1, 7)
+        poses.setflags(write=False)
+        object.__setattr__(self, "poses", poses)
+        object.__setattr__(self, "models", tuple(self.models))
+        object.__setattr__(self, "visible_fraction", tuple(map(float, self.visible_fraction)))
+        if len(poses) != len(self.models):
+            raise ValueError(f"heap has {len(self.models)} models but {len(poses)} poses")
+        if not 0 <= self.target < len(self.models):
+            raise ValueError(f"heap target {self.target} is not an object of the heap")
+        if self.visible_fraction and len(self.visible_fraction) != len(self.models):
+            raise ValueError("heap visible_fraction must have one value per object")
+
+    def __len__(self) -> int:
+        return len(self.models)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Heap):
+            return NotImplemented
+        return (
+            self.seed == other.seed
+            and self.models == other.models
+            and self.target == other.target
+            and self.visible_fraction == other.visible_fraction
+            and self.poses.shape == other.poses.shape
+            and bool(np.all(self.poses.view(np.uint64) == other.poses.view(np.uint64)))
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @property
+    def target_visible_fraction(self) -> float | None:
+        return self.visible_fraction[self.target] if self.visible_fraction else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-friendly dict (floats round-trip exactly through json)."""
+        return {
+            "format": HEAP_FORMAT,
+            "seed": int(self.seed),
+            "models": list(self.models),
+            "poses": [[float(x) for x in row] for row in self.poses],
+            "target": int(self.target),
+            "visible_fraction": list(self.visible_fraction),
+        }
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> Heap:
+        """Inverse of :meth:`to_dict`."""
+        fmt = d.get("format", HEAP_FORMAT)
+        if fmt != HEAP_FORMAT:
+            raise ValueError(f"unknown heap format {fmt!r} (expected {HEAP_FORMAT!r})")
+        return Heap(
+            seed=int(d["seed"]),
+            models=tuple(d["models"]),
+            poses=np.asarray(d["poses"], dtype=np.float64),
+            target=int(d["target"]),
+            visible_fraction=tuple(d.get("visible_fraction", ())),
+        )
+
+
+@dataclass(frozen=True)
+class HeapConfig:
+    """Heap generation parameters (metres, seconds).
+
+    ``center_sigma``: std of the heap centre about the bin centre; ``offset_sigma``: std of
+    each object's planar offset from the heap centre; both clipped so the object starts
+    inside the bin. ``drop_height``: height of the dropped object's centre above the floor
+    (raised when the heap has grown taller than that). After each drop, step until all
+    objects move slower than ``drop_rest_speed`` (at most ``drop_max_steps``); after the
+    last one, until they are at the world's rest speed (at most ``final_max_steps``).
+    Objects that end outside the bin are dropped again up to ``max_redrops`` times; after
+    that the heap is resampled (up to ``max_attempts`` times).
+    """
+
+    center_sigma: float = 0.02
+    offset_sigma: float = 0.035
+    drop_height: float = 0.25
+    drop_clearance: float = 0.01
+    drop_rest_speed: float = 0.02
+    drop_max_steps: int = 360
+    final_max_steps: int = 720
+    max_redrops: int = 3
+    max_attempts: int = 5
+
+
+def max_heap_size(bin_inner_size: Sequence[float]) -> int:
+    """Largest heap a bin of this floor area (m^2) takes: 40 for the default 0.40 x 0.30 bin."""
+    area = float(bin_inner_size[0]) * float(bin_inner_size[1])
+    return max(1, int(area / 0.003))
+
+
+def check_heap_size(n: int, limit: int) -> None:
+    """Raise ValueError unless 1 <= n <= limit."""
+    if not isinstance(n, int | np.integer) or isinstance(n, bool):
+        raise ValueError(f"heap size must be an integer, got {n!r}")
+    if n < 1:
+        raise ValueError(f"heap size must be at least 1, got {n}")
+    if n > limit:
+        raise ValueError(f"heap size {n} is larger than the bin holds (max {limit})")
+
+
+def _random_quaternion(rng: np.random.Generator) -> np.ndarray:
+    """Uniformly random unit quaternion (x, y, z, w)."""
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def _heap_top(world: World) -> float:
+    """Highest point of any object (m), or the floor if the bin is empty."""
+    top = world.bin.floor_z
+    for body in world.bodies.values():
+        top = max(top, p.getAABB(body, physicsClientId=world.client)[1][2])
+    return top
+
+
+def _drop(
+    world: World,
+    object_set: ObjectSet,
+    object_id: int,
+    key: str,
+    center_xy: np.ndarray,
+    rng: np.random.Generator,
+    cfg: HeapConfig,
+    new: bool,
+) -> None:
+    """Place object ``object_id`` above the heap at a random offset and orientation."""
+    model = object_set.model(key)
+    radius = 0.5 * float(np.max(model.extents))
+    xmin, xmax, ymin, ymax = world.bin.bounds
+    margin = min(radius + 0.005, 0.5 * min(xmax - xmin, ymax - ymin) - 1e-3)
+    xy = center_xy + rng.normal(0.0, cfg.offset_sigma, size=2)
+    xy = np.clip(xy, [xmin + margin, ymin + margin], [xmax - margin, ymax - margin])
+    quat = _random_quaternion(rng)
+    if not new:
+        world.remove_object(object_id)
+    z = max(world.bin.floor_z + cfg.drop_height, _heap_top(world) + radius + cfg.drop_clearance)
+    world.add_object(object_id, model, (xy[0], xy[1], z), quat)
+
+
+def _objects_out(world: World) -> list[int]:
+    return [oid for oid in sorted(world.bodies) if not world.in_bin(oid)]
+
+
+def choose_target(fractions: Sequence[float], amodal_areas: Sequence[int]) -> int:
+    """Index of the most occluded object: smallest modal/amodal ratio, ties -> larger amodal."""
+    order = sorted(range(len(fractions)), key=lambda i: (fractions[i], -amodal_areas[i], i))
+    return order[0]
+
+
+def finish_heap(world: World, camera: Camera, seed: int, keys: Sequence[str]) -> Heap:
+    """Read the poses of the resting objects 0..N-1, render masks, choose the target."""
+    ids = list(range(len(keys)))
+    poses = np.zeros((len(keys), 7))
+    for oid in ids:
+        pos, orn = world.pose(oid)
+        poses[oid, :3] = pos
+        poses[oid, 3:] = orn
+    frame = render_frame(
+        camera,
+        world.client,
+        {oid: world.bodies[oid] for oid in ids},
+        {oid: world.vertices_world(oid) for oid in ids},
+        world.timers,
+    )
+    amodal = [int(frame.amodal[oid].sum()) for oid in ids]
+    modal = [int(frame.modal[oid].sum()) for oid in ids]
+    fractions = [m / a if a else 0.0 for m, a in zip(modal, amodal, strict=True)]
+    target = choose_target(fractions, amodal)
+    return Heap(seed=seed, models=tuple(keys), poses=poses, target=target, visible_fraction=fractions)
+
+
+def generate_heap(
+    world: World,
+    camera: Camera,
+    object_set: ObjectSet,
+    n: int,
+    seed: int,
+    split: SplitQuery = "all",
+    config: HeapConfig | None = None,
+) -> Heap:
+    """Drop ``n`` objects sampled from ``object_set`` into ``world``'s bin; the heap at rest.
+
+    Leaves ``world`` holding the heap (objects 0..n-1) as it came to rest.
+    """
+    cfg = config if config is not None else HeapConfig()
+    rng = np.random.default_rng(seed)
+    b = world.bin
+    hx, hy = b.inner_size[0] / 2, b.inner_size[1] / 2
+    for _attempt in range(cfg.max_attempts):
+        keys = object_set.sample(n, rng, split)
+        world.clear()
+        offset = np.clip(rng.normal(0.0, cfg.center_sigma, size=2), [-hx / 2, -hy / 2], [hx / 2, hy / 2])
+        center_xy = np.asarray(b.center[:2]) + offset
+        for oid, key in enumerate(keys):
+            _drop(world, object_set, oid, key, center_xy, rng, cfg, new=True)
+            world.settle(max_steps=cfg.drop_max_steps, rest_speed=cfg.drop_rest_speed)
+        world.settle(max_steps=cfg.final_max_steps)
+        out = _objects_out(world)
+        for _ in range(cfg.max_redrops):
+            if not out:
+                break
+            for oid in out:
+                _drop(world, object_set, oid, keys[oid], center_xy, rng, cfg, new=False)
+                world.settle(max_steps=cfg.drop_max_steps, rest_speed=cfg.drop_rest_speed)
+            world.settle(max_steps=cfg.final_max_steps)
+            out = _objects_out(world)
+        if out:
+            continue  # resample the whole heap from the same rng stream
+        return finish_heap(world, camera, seed, keys)
+    raise RuntimeError(
+        f"could not generate a heap of {n} objects inside the bin in {cfg.max_attempts} attempts"
+    )

@@ -1,0 +1,277 @@
+"""The simulated bin: one pybullet client, a static bin and ground, the heap's bodies.
+
+Every call passes ``physicsClientId`` so that several worlds live in one process. The
+world is rebuilt from nothing (``resetSimulation``) in a fixed order, which together with
+pybullet's deterministic pair ordering makes a replay from the same state bit-identical.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from backends.pybullet.objects import ObjectModel
+from primitives.types import BinGeometry
+
+BIN_COLOR = (0.12, 0.12, 0.14, 1.0)
+GROUND_COLOR = (0.45, 0.45, 0.42, 1.0)
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Simulation parameters (SI units).
+
+    ``timestep`` 1/240 s is pybullet's default, at which its contact parameters are tuned.
+    The solver runs at most 10 iterations (default 50) and stops early once its residual is
+    below 1e-3 (m/s); measured on N=15 heaps this costs ~0.6 ms a step instead of ~1.4 ms,
+    and a heap reset from its resting poses drifts by 1-2 mm over a second (the same as at
+    50 iterations). Rolling and spinning friction of 1 mm (Bullet's torque-per-normal-force
+    lengths) stand for the rolling resistance of real household objects, without which
+    cylinders and capsules roll for seconds.
+    A body is at rest when its linear speed is below ``rest_speed`` (m/s) and its angular
+    speed below ``rest_angular_speed`` (rad/s); speeds are read every ``rest_check_every``
+    steps, since rest is a slow event and reading them is not free.
+    """
+
+    timestep: float = 1.0 / 240.0
+    solver_iterations: int = 10
+    solver_residual: float = 1e-3
+    gravity: float = -9.81
+    object_friction: float = 0.5
+    bin_friction: float = 0.5
+    rolling_friction: float = 1e-3
+    spinning_friction: float = 1e-3
+    rest_speed: float = 0.01
+    rest_angular_speed: float = 0.1
+    rest_check_every: int = 8
+
+
+class World:
+    """A pybullet client holding the bin, the ground and the heap's objects.
+
+    Objects are addressed by their *object id* (their index in the heap); ``bodies`` maps
+    object ids still in the world to pybullet body ids. ``timers["physics"]`` accumulates
+    the wall seconds spent stepping and querying the simulation.
+    """
+
+    def __init__(
+        self,
+        bin: BinGeometry | None = None,
+        physics: PhysicsConfig | None = None,
+        timers: dict[str, float] | None = None,
+    ) -> None:
+        self.bin = bin if bin is not None else BinGeometry()
+        self.physics = physics if physics is not None else PhysicsConfig()
+        self.client = p.connect(p.DIRECT)
+        self.timers = timers if timers is not None else {}
+        self.timers.setdefault("physics", 0.0)
+        self.bodies: dict[int, int] = {}
+        self.models: dict[int, ObjectModel] = {}
+        self.static_bodies: list[int] = []
+        self.sim_time = 0.0
+        self.clear()
+
+    # ---- building -------------------------------------------------------------------------
+
+    def clear(self) -> None:
+        """Empty the simulation and rebuild the bin and the ground (no objects)."""
+        c = self.client
+        cfg = self.physics
+        p.resetSimulation(physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.timestep,
+            numSolverIterations=cfg.solver_iterations,
+            solverResidualThreshold=cfg.solver_residual,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        p.setGravity(0.0, 0.0, cfg.gravity, physicsClientId=c)
+        self.bodies = {}
+        self.models = {}
+        self.static_bodies = []
+        self.sim_time = 0.0
+        b = self.bin
+        cx, cy, z0 = b.center
+        hx, hy = b.inner_size[0] / 2, b.inner_size[1] / 2
+        t, h = b.wall_thickness, b.wall_height
+        # ground: a large slab whose top is level with the underside of the bin floor
+        self._static_box((1.5, 1.5, 0.01), (cx, cy, z0 - t - 0.01), GROUND_COLOR)
+        # bin floor (top at z0) and four walls standing on it
+        self._static_box((hx + t, hy + t, t / 2), (cx, cy, z0 - t / 2), BIN_COLOR)
+        self._static_box((t / 2, hy + t, h / 2), (cx + hx + t / 2, cy, z0 + h / 2), BIN_COLOR)
+        self._static_box((t / 2, hy + t, h / 2), (cx - hx - t / 2, cy, z0 + h / 2), BIN_COLOR)
+        self._static_box((hx, t / 2, h / 2), (cx, cy + hy + t / 2, z0 + h / 2), BIN_COLOR)
+        self._static_box((hx, t / 2, h / 2), (cx, cy - hy - t / 2, z0 + h / 2), BIN_COLOR)
+
+    def _static_box(
+        self, half: tuple[float, float, float], pos: tuple[float, float, float], rgba: tuple
+    ) -> int:
+        c = self.client
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, specularColor=(0, 0, 0), physicsClientId=c
+        )
+        body = p.createMultiBody(0.0, col, vis, pos, physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=self.physics.bin_friction, physicsClientId=c)
+        self.static_bodies.append(body)
+        return body
+
+    def add_object(
+        self,
+        object_id: int,
+        model: ObjectModel,
+        position: Iterable[float],
+        orientation: Iterable[float],
+    ) -> int:
+        """Create ``model`` as object ``object_id`` at (position m, quaternion xyzw); body id."""
+        c = self.client
+        cfg = self.physics
+        verts = np.asarray(model.mesh.vertices, dtype=float)
+        col = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=c)
+        # flat shading: one vertex triple per face with the face normal
+        faces = np.asarray(model.mesh.faces)
+        tri = verts[faces]  # (F,3,3)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=tri.reshape(-1, 3).tolist(),
+            indices=list(range(3 * len(faces))),
+            normals=np.repeat(n, 3, axis=0).tolist(),
+            rgbaColor=model.color,
+            specularColor=(0.1, 0.1, 0.1),
+            physicsClientId=c,
+        )
+        body = p.createMultiBody(
+            model.mass,
+            col,
+            vis,
+            list(map(float, position)),
+            list(map(float, orientation)),
+            physicsClientId=c,
+        )
+        p.changeDynamics(
+            body,
+            -1,
+            lateralFriction=cfg.object_friction,
+            rollingFriction=cfg.rolling_friction,
+            spinningFriction=cfg.spinning_friction,
+            localInertiaDiagonal=list(model.inertia),
+            physicsClientId=c,
+        )
+        self.bodies[object_id] = body
+        self.models[object_id] = model
+        return body
+
+    def remove_object(self, object_id: int) -> None:
+        """Take object ``object_id`` out of the simulation."""
+        body = self.bodies.pop(object_id)
+        self.models.pop(object_id)
+        p.removeBody(body, physicsClientId=self.client)
+
+    # ---- state ----------------------------------------------------------------------------
+
+    def pose(self, object_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position (3,) m, quaternion xyzw (4,)) of object ``object_id``."""
+        pos, orn = p.getBasePositionAndOrientation(self.bodies[object_id], physicsClientId=self.client)
+        return np.array(pos), np.array(orn)
+
+    def pose_matrix(self, object_id: int) -> np.ndarray:
+        """(4,4) T_world_object."""
+        pos, orn = self.pose(object_id)
+        T = np.eye(4)
+        T[:3, :3] = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        T[:3, 3] = pos
+        return T
+
+    def set_pose(self, object_id: int, position: Iterable[float], orientation: Iterable[float]):
+        """Teleport object ``object_id`` and zero its velocity."""
+        c = self.client
+        body = self.bodies[object_id]
+        p.resetBasePositionAndOrientation(
+            body, list(map(float, position)), list(map(float, orientation)), physicsClientId=c
+        )
+        p.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=c)
+
+    def vertices_world(self, object_id: int) -> np.ndarray:
+        """(V,3) hull vertices of object ``object_id`` in the world frame (metres)."""
+        T = self.pose_matrix(object_id)
+        v = np.asarray(self.models[object_id].mesh.vertices)
+        return v @ T[:3, :3].T + T[:3, 3]
+
+    def in_bin(self, object_id: int) -> bool:
+        """Whether the object's centre is inside the bin (BinGeometry.contains)."""
+        return self.bin.contains(self.pose(object_id)[0])
+
+    def object_id_of_body(self, body: int) -> int | None:
+        for oid, b in self.bodies.items():
+            if b == body:
+                return oid
+        return None
+
+    def max_speed(self, object_ids: Iterable[int] | None = None) -> tuple[float, float]:
+        """Largest linear (m/s) and angular (rad/s) speed among the given objects."""
+        c = self.client
+        ids = self.bodies.keys() if object_ids is None else object_ids
+        lin = ang = 0.0
+        for oid in ids:
+            v, w = p.getBaseVelocity(self.bodies[oid], physicsClientId=c)
+            lin = max(lin, v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            ang = max(ang, w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        return lin**0.5, ang**0.5
+
+    # ---- stepping -------------------------------------------------------------------------
+
+    def step(self, n: int = 1) -> None:
+        """Advance the simulation ``n`` timesteps."""
+        t0 = time.perf_counter()
+        c = self.client
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=c)
+        self.sim_time += n * self.physics.timestep
+        self.timers["physics"] += time.perf_counter() - t0
+
+    def settle(
+        self,
+        max_steps: int = 480,
+        min_steps: int = 0,
+        object_ids: Iterable[int] | None = None,
+        rest_speed: float | None = None,
+    ) -> int:
+        """Step until every object (or ``object_ids``) is at rest, at most ``max_steps``.
+
+        Returns the number of steps taken. Rest is checked every ``rest_check_every`` steps.
+        """
+        cfg = self.physics
+        lin_tol = cfg.rest_speed if rest_speed is None else rest_speed
+        ang_tol = cfg.rest_angular_speed * (lin_tol / cfg.rest_speed)
+        ids = None if object_ids is None else list(object_ids)
+        steps = 0
+        t0 = time.perf_counter()
+        phys0 = self.timers["physics"]
+        while steps < max_steps:
+            k = min(cfg.rest_check_every, max_steps - steps)
+            self.step(k)
+            steps += k
+            if steps < min_steps:
+                continue
+            lin, ang = self.max_speed(ids)
+            if lin < lin_tol and ang < ang_tol:
+                break
+        # count the speed checks as physics time too
+        self.timers["physics"] = phys0 + (time.perf_counter() - t0)
+        return steps
+
+    def close(self) -> None:
+        """Disconnect the pybullet client (idempotent)."""
+        if self.client >= 0:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:
+                pass
+            self.client = -1

@@ -1,0 +1,278 @@
+"""Suction grasps: seal-tested contact points sampled on a mesh, a robust gravity-wrench
+quality, and planning against the current heap (the paper's simulated suction policy).
+
+A suction grasp is a surface point with its outward normal; the cup approaches along
+``-normal``. The seal test looks at the actual surface under the cup's rim: cast rays
+along the approach from above the rim circle and require every rim point to exist and
+to lie within ``seal_tolerance`` of the contact plane (a stiff-cup simplification of
+Dex-Net 3.0's compliant seal).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from primitives.geometry import (
+    RayMesh,
+    greedy_dedupe,
+    normalize,
+    orthonormal_basis,
+    perturb_directions,
+    transform_points,
+    transform_vectors,
+)
+from primitives.heightmap import Heightmap
+from primitives.types import Mesh, SuctionGrasp, vec3
+from primitives.wrench import GRAVITY, suction_resists_gravity_batch
+
+
+@dataclass(frozen=True)
+class SuctionSpec:
+    """The suction tool, metres and newtons.
+
+    ``cup_radius`` rim radius; ``seal_tolerance`` largest deviation of the surface under
+    the rim from the contact plane that still seals; ``vacuum_force`` pull of the sealed
+    cup; ``mu`` rim friction coefficient; ``torque_factor`` bending capacity factor
+    (see primitives.wrench); the tool is a cylinder of ``tool_radius`` and
+    ``tool_length`` behind the cup.
+    """
+
+    cup_radius: float = 0.01
+    seal_tolerance: float = 0.002
+    vacuum_force: float = 10.0
+    mu: float = 0.5
+    torque_factor: float = 1.0
+    tool_radius: float = 0.012
+    tool_length: float = 0.15
+
+
+@dataclass(frozen=True, eq=False)
+class SuctionGraspSet:
+    """Sealing suction grasps on one mesh, OBJECT frame, most planar first.
+
+    ``points`` (M,3) contacts (m), ``normals`` (M,3) outward unit normals (approach is
+    ``-normal``), ``planarity`` (M,) largest rim deviation from the contact plane (m).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    planarity: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.planarity)
+
+    @staticmethod
+    def empty() -> SuctionGraspSet:
+        return SuctionGraspSet(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+
+def seal_ok(
+    rim_points: np.ndarray, point: np.ndarray, normal: np.ndarray, spec: SuctionSpec
+) -> bool:
+    """Whether a cup at ``point`` (3,) with outward ``normal`` (3,) seals on the surface
+    points under its rim, ``rim_points`` (R,3) (NaN rows = no surface found there).
+
+    True iff every rim point exists and lies within ``spec.seal_tolerance`` (m) of the
+    plane through ``point`` with that normal.
+    """
+    rim = np.asarray(rim_points, dtype=float).reshape(-1, 3)
+    if len(rim) == 0 or not np.isfinite(rim).all():
+        return False
+    n = np.asarray(normal, dtype=float).reshape(3)
+    n = n / max(np.linalg.norm(n), 1e-12)
+    dev = (rim - np.asarray(point, dtype=float).reshape(3)) @ n
+    return bool(np.all(np.abs(dev) <= spec.seal_tolerance))
+
+
+def rim_offsets(normals: np.ndarray, radius: float, n_rim: int = 12) -> np.ndarray:
+    """Offsets (M,R,3) from each contact to ``n_rim`` points on the rim circle of
+    ``radius`` (m) in the plane perpendicular to each unit normal (M,3)."""
+    T1, T2 = orthonormal_basis(np.atleast_2d(normals))
+    ang = np.linspace(0.0, 2 * np.pi, n_rim, endpoint=False)
+    c, s = np.cos(ang), np.sin(ang)
+    return radius * (c[None, :, None] * T1[:, None, :] + s[None, :, None] * T2[:, None, :])
+
+
+def suction_seal(
+    rm: RayMesh,
+    points: np.ndarray,
+    normals: np.ndarray,
+    spec: SuctionSpec = SuctionSpec(),
+    n_rim: int = 12,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Seal test of M candidate contacts on a mesh: ``(ok (M,) bool, planarity (M,) m)``.
+
+    For each contact (``points`` (M,3), outward ``normals`` (M,3)) rays are cast along
+    ``-normal`` from high above the contact and from above ``n_rim`` rim points; the
+    first surface each meets is where the descending cup touches. Planarity is the largest
+    deviation of those points from the contact plane (``inf`` if a ray misses); a contact
+    seals if it is within ``seal_tolerance``. The centre ray also catches contacts hidden
+    under other parts of the object.
+    """
+    P = np.atleast_2d(np.asarray(points, dtype=float))
+    N = normalize(np.atleast_2d(np.asarray(normals, dtype=float)))
+    M = len(P)
+    if M == 0:
+        return np.zeros(0, dtype=bool), np.zeros(0)
+    off = np.concatenate([np.zeros((M, 1, 3)), rim_offsets(N, spec.cup_radius, n_rim)], axis=1)
+    R = off.shape[1]
+    height = 2.0 * rm.radius + np.linalg.norm(P, axis=1).max() + 0.01
+    starts = P[:, None, :] + off + height * N[:, None, :]
+    dirs = np.repeat(-N, R, axis=0)
+    t, f = rm.first_hit(starts.reshape(-1, 3), dirs)
+    hits = starts.reshape(-1, 3) + np.where(np.isfinite(t), t, np.nan)[:, None] * dirs
+    dev = np.einsum("mrj,mj->mr", hits.reshape(M, R, 3) - P[:, None, :], N)
+    planarity = np.where(np.isfinite(dev).all(axis=1), np.abs(dev).max(axis=1), np.inf)
+    return planarity <= spec.seal_tolerance, planarity
+
+
+def sample_suction_grasps(
+    mesh: Mesh,
+    spec: SuctionSpec = SuctionSpec(),
+    n_samples: int = 300,
+    seed: int = 0,
+    n_rim: int = 12,
+    dedupe_radius: float = 0.004,
+    dedupe_angle: float = math.radians(10.0),
+) -> SuctionGraspSet:
+    """Sealing suction contacts on ``mesh`` (object frame), most planar first.
+
+    ``n_samples`` area-uniform surface points with their face normals are seal-tested
+    (:func:`suction_seal` with ``n_rim`` rim rays); sealing ones are de-duplicated
+    (within ``dedupe_radius`` m and ``dedupe_angle`` rad of a flatter one). A flat box face
+    seals; an edge or a corner does not. Deterministic given ``seed``.
+    """
+    rng = np.random.default_rng(seed)
+    rm = RayMesh(mesh.vertices, mesh.faces)
+    if rm.n_faces == 0 or n_samples <= 0:
+        return SuctionGraspSet.empty()
+    P, fidx = rm.sample_surface(int(n_samples), rng)
+    N = rm.normals[fidx]
+    ok, planarity = suction_seal(rm, P, N, spec, n_rim)
+    P, N, planarity = P[ok], N[ok], planarity[ok]
+    order = np.argsort(planarity, kind="stable")
+    keep = order[greedy_dedupe(P[order], N[order], dedupe_radius, dedupe_angle)]
+    return SuctionGraspSet(P[keep], N[keep], planarity[keep])
+
+
+def suction_quality(
+    grasps: SuctionGraspSet,
+    T_world_object: np.ndarray,
+    mass: float,
+    spec: SuctionSpec = SuctionSpec(),
+    n_perturb: int = 20,
+    seed: int = 0,
+    sigma_position: float = 0.002,
+    sigma_approach: float = math.radians(4.0),
+    mass_spread: float = 0.2,
+) -> np.ndarray:
+    """Robust gravity-wrench resistance (M,) in [0, 1] of each grasp at the object's pose.
+
+    The object-frame origin is the centre of mass; gravity is ``(0, 0, -9.81 m)`` N in the
+    world. For each grasp, ``n_perturb`` perturbed copies move the contact in its tangent
+    plane by N(0, ``sigma_position``) m per direction, tilt the approach by
+    N(0, ``sigma_approach``) rad per direction and scale the mass uniformly within
+    ``±mass_spread``. A copy succeeds if the tilted cup still seals (the stored planarity
+    plus the rim's tilt ``cup_radius * tan(tilt)`` within ``seal_tolerance``) and
+    :func:`primitives.wrench.suction_resists_gravity_batch` holds. Deterministic in ``seed``.
+    """
+    M, K = len(grasps), int(n_perturb)
+    if M == 0 or K <= 0:
+        return np.zeros(M)
+    rng = np.random.default_rng(seed)
+    T = np.asarray(T_world_object, dtype=float)
+    P = transform_points(T, grasps.points)
+    N = normalize(transform_vectors(T, grasps.normals))
+    T1, T2 = orthonormal_basis(N)
+    d = rng.normal(0.0, sigma_position, size=(M, K, 2))
+    Pp = P[:, None, :] + d[..., :1] * T1[:, None, :] + d[..., 1:] * T2[:, None, :]
+    Nrep = np.repeat(N, K, axis=0)
+    Np = perturb_directions(Nrep, sigma_approach, rng)
+    cos_tilt = np.clip(np.einsum("ij,ij->i", Np, Nrep), -1.0, 1.0)
+    tan_tilt = np.sqrt(np.maximum(1.0 - cos_tilt**2, 0.0)) / np.maximum(cos_tilt, 1e-9)
+    sealed = np.repeat(grasps.planarity, K) + spec.cup_radius * tan_tilt <= spec.seal_tolerance
+    m = float(mass) * rng.uniform(1.0 - mass_spread, 1.0 + mass_spread, size=M * K)
+    weights = np.zeros((M * K, 3))
+    weights[:, 2] = -GRAVITY * m
+    held = suction_resists_gravity_batch(
+        Pp.reshape(-1, 3),
+        Np,
+        T[:3, 3],
+        weights,
+        spec.cup_radius,
+        spec.vacuum_force,
+        spec.mu,
+        spec.torque_factor,
+    )
+    return (sealed & held).reshape(M, K).mean(axis=1)
+
+
+def plan_suction(
+    grasps: SuctionGraspSet,
+    T_world_object: np.ndarray,
+    mass: float,
+    heightmap: Heightmap,
+    object_id: int,
+    spec: SuctionSpec = SuctionSpec(),
+    max_tilt: float = math.radians(45.0),
+    seed: int = 0,
+    tool_offset: float = 0.005,
+) -> tuple[SuctionGrasp | None, str]:
+    """The best suction grasp of ``grasps`` reachable now (the paper's suction policy).
+
+    Grasps whose approach (``-normal`` in the world) tilts more than ``max_tilt`` (rad)
+    from straight down are skipped. The tool is a cylinder of ``tool_radius`` along the
+    outward normal from ``tool_offset`` m above the contact to ``tool_length``; points on
+    its axis and on circles of its radius (at most ~resolution apart along it) must all be
+    above the heightmap (cells outside the map are obstacles). Remaining grasps are ranked
+    by :func:`suction_quality` (``mass`` kg, ``seed``). Returns the best one (world frame)
+    and "", or None and a reason.
+    """
+    M = len(grasps)
+    if M == 0:
+        return None, "no sealing suction grasp sampled on this object"
+    T = np.asarray(T_world_object, dtype=float)
+    P = transform_points(T, grasps.points)
+    N = normalize(transform_vectors(T, grasps.normals))
+    up = N[:, 2] >= math.cos(max_tilt) - 1e-9
+    deg = math.degrees(max_tilt)
+    n_up = int(up.sum())
+    if n_up == 0:
+        return None, f"all {M} suction grasps approach more than {deg:.0f}° from vertical"
+    idx = np.flatnonzero(up)
+    P, N = P[idx], N[idx]
+    # sample the tool cylinder
+    step = max(0.6 * heightmap.resolution, 0.002)
+    s = np.arange(tool_offset, spec.tool_length + 1e-9, step)
+    if s[-1] < spec.tool_length - 1e-9:
+        s = np.append(s, spec.tool_length)
+    n_ring = max(8, int(np.ceil(2 * np.pi * spec.tool_radius / step)))
+    ring = rim_offsets(N, spec.tool_radius, n_ring)  # (m,n_ring,3)
+    ring = np.concatenate([np.zeros((len(idx), 1, 3)), ring], axis=1)
+    axis_pts = P[:, None, :] + s[None, :, None] * N[:, None, :]  # (m,S,3)
+    pts = axis_pts[:, :, None, :] + ring[:, None, :, :]  # (m,S,R,3)
+    top = heightmap.sample(pts[..., :2])
+    free = (pts[..., 2] > top).reshape(len(idx), -1).all(axis=1)
+    if not free.any():
+        msg = (
+            f"all {n_up} suction grasps within {deg:.0f}° of vertical are blocked by the "
+            "heap or bin"
+        )
+        if n_up < M:
+            msg += f"; {M - n_up} more approach more than {deg:.0f}° from vertical"
+        return None, msg
+    fidx = idx[free]
+    sub = SuctionGraspSet(grasps.points[fidx], grasps.normals[fidx], grasps.planarity[fidx])
+    q = suction_quality(sub, T, mass, spec, seed=seed)
+    k = int(np.argmax(q))  # first of equals: the most planar
+    n_world = N[np.flatnonzero(free)[k]]
+    g = SuctionGrasp(
+        object_id=int(object_id),
+        point=vec3(P[np.flatnonzero(free)[k]]),
+        approach=vec3(-n_world),
+        quality=float(q[k]),
+    )
+    return g, ""

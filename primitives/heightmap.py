@@ -1,0 +1,254 @@
+"""An orthographic top-surface heightmap of the bin, for collision checks of tools that
+descend vertically (grippers, the suction tool, the closed gripper lowered for a push).
+
+For a vertical descent, the top surface seen from straight above is exactly what a
+finger hits first, so "the tool footprint's cells are all below the fingertip" is the
+collision test.
+
+Grid convention: cell ``(i, j)`` covers the square of side ``resolution`` centred on the
+world point ``(x0 + j * resolution, y0 + i * resolution)``: the row index ``i`` runs
+along world +y, the column index ``j`` along world +x. ``heights[i, j]`` is the world z
+(metres) of the highest surface in that cell.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from primitives.geometry import deproject_depth
+
+
+@dataclass(frozen=True)
+class Heightmap:
+    """Top-surface heights on a regular xy grid (see the module docstring for the axes).
+
+    ``heights`` (H,W) float32 world z in metres; ``x0, y0`` world xy (m) of the centre
+    of cell (0,0); ``resolution`` cell side (m); ``floor_z`` the world z of the floor the
+    map was built over (no cell is lower).
+    """
+
+    heights: np.ndarray = field(repr=False)
+    x0: float
+    y0: float
+    resolution: float
+    floor_z: float = 0.0
+
+    # -- construction -----------------------------------------------------------------
+    @staticmethod
+    def flat(
+        bounds: tuple[float, float, float, float], resolution: float = 0.003, z: float = 0.0
+    ) -> Heightmap:
+        """A map of constant height ``z`` covering ``bounds = (xmin, xmax, ymin, ymax)``."""
+        x0, y0, H, W = _grid(bounds, resolution)
+        return Heightmap(np.full((H, W), z, dtype=np.float32), x0, y0, resolution, z)
+
+    def with_box(
+        self, center_xy: object, half_extents_xy: object, top_z: float, yaw: float = 0.0
+    ) -> Heightmap:
+        """A copy with every cell whose centre lies in the (yawed) rectangle raised to at
+        least ``top_z`` (for synthetic scenes in tests and tools)."""
+        ij = np.indices(self.shape).reshape(2, -1).T
+        xy = self.xy_of(ij)
+        d = xy - np.asarray(center_xy, dtype=float).reshape(2)
+        c, s = np.cos(yaw), np.sin(yaw)
+        lx = d[:, 0] * c + d[:, 1] * s
+        ly = -d[:, 0] * s + d[:, 1] * c
+        hx, hy = np.asarray(half_extents_xy, dtype=float).reshape(2)
+        inside = ((np.abs(lx) <= hx) & (np.abs(ly) <= hy)).reshape(self.shape)
+        h = self.heights.copy()
+        h[inside] = np.maximum(h[inside], np.float32(top_z))
+        return Heightmap(h, self.x0, self.y0, self.resolution, self.floor_z)
+
+    # -- geometry of the grid ---------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.heights.shape  # type: ignore[return-value]
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """Outer ``(xmin, xmax, ymin, ymax)`` of the map (cell edges), metres."""
+        H, W = self.shape
+        r = self.resolution
+        return (self.x0 - r / 2, self.x0 + (W - 0.5) * r, self.y0 - r / 2, self.y0 + (H - 0.5) * r)
+
+    def _ij_float(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.asarray(xy, dtype=float)
+        i = np.floor((xy[..., 1] - self.y0) / self.resolution + 0.5)
+        j = np.floor((xy[..., 0] - self.x0) / self.resolution + 0.5)
+        return i, j
+
+    def cell_of(self, xy: np.ndarray) -> np.ndarray:
+        """Cell ``(i, j)`` (N,2) int of world points ``xy`` (N,2), clipped into the map."""
+        i, j = self._ij_float(xy)
+        H, W = self.shape
+        return np.stack(
+            [np.clip(i, 0, H - 1).astype(np.int64), np.clip(j, 0, W - 1).astype(np.int64)],
+            axis=-1,
+        )
+
+    def in_bounds(self, xy: np.ndarray) -> np.ndarray:
+        """Whether each world point ``xy`` (N,2) falls in a cell of the map; (N,) bool."""
+        i, j = self._ij_float(xy)
+        H, W = self.shape
+        return (i >= 0) & (i < H) & (j >= 0) & (j < W)
+
+    def xy_of(self, ij: np.ndarray) -> np.ndarray:
+        """World xy (N,2) of the centres of cells ``ij`` (N,2) (row i, column j)."""
+        ij = np.asarray(ij, dtype=float)
+        return np.stack(
+            [self.x0 + ij[..., 1] * self.resolution, self.y0 + ij[..., 0] * self.resolution],
+            axis=-1,
+        )
+
+    def cell_centers(self) -> np.ndarray:
+        """World xy (H,W,2) of every cell centre."""
+        H, W = self.shape
+        x = self.x0 + np.arange(W) * self.resolution
+        y = self.y0 + np.arange(H) * self.resolution
+        X, Y = np.meshgrid(x, y)
+        return np.stack([X, Y], axis=-1)
+
+    # -- queries ----------------------------------------------------------------------
+    def sample(self, xy: np.ndarray) -> np.ndarray:
+        """Height (...,) of the cell containing each world point ``xy`` (...,2) (nearest
+        cell); ``+inf`` outside the map, so that leaving the map counts as a collision."""
+        i, j = self._ij_float(xy)
+        H, W = self.shape
+        ok = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+        ii = np.where(ok, i, 0).astype(np.int64)
+        jj = np.where(ok, j, 0).astype(np.int64)
+        return np.where(ok, self.heights[ii, jj].astype(float), np.inf)
+
+    def box_points(
+        self,
+        centers_xy: np.ndarray,
+        half_extents: np.ndarray,
+        yaws: np.ndarray,
+        spacing: float | None = None,
+    ) -> np.ndarray:
+        """Sample points (M,P,2) covering M rectangles at spacing <= ``spacing`` (default
+        0.7 * resolution) so every cell a rectangle overlaps is visited.
+
+        ``centers_xy`` (M,2); ``half_extents`` (M,2) or (2,) along the rectangle's own
+        (u, v) axes; ``yaws`` (M,) angle of the u axis from world +x (rad).
+        """
+        C = np.atleast_2d(np.asarray(centers_xy, dtype=float))
+        M = len(C)
+        Hx = np.broadcast_to(np.asarray(half_extents, dtype=float), (M, 2))
+        yaw = np.broadcast_to(np.asarray(yaws, dtype=float), (M,))
+        step = spacing if spacing is not None else 0.7 * self.resolution
+        hmax = Hx.max(axis=0) if M else np.zeros(2)
+        nu = int(np.ceil(2 * hmax[0] / step)) + 1
+        nv = int(np.ceil(2 * hmax[1] / step)) + 1
+        gu = np.linspace(-1.0, 1.0, nu) if nu > 1 else np.zeros(1)
+        gv = np.linspace(-1.0, 1.0, nv) if nv > 1 else np.zeros(1)
+        U, V = np.meshgrid(gu, gv, indexing="ij")
+        U, V = U.ravel(), V.ravel()  # (P,)
+        lu = Hx[:, :1] * U[None, :]  # (M,P)
+        lv = Hx[:, 1:] * V[None, :]
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        x = C[:, :1] + c * lu - s * lv
+        y = C[:, 1:] + s * lu + c * lv
+        return np.stack([x, y], axis=-1)
+
+    def max_in_boxes(
+        self,
+        centers_xy: np.ndarray,
+        half_extents: np.ndarray,
+        yaws: np.ndarray,
+        spacing: float | None = None,
+    ) -> np.ndarray:
+        """Highest surface (M,) under each of M yawed rectangles (``+inf`` if any part is
+        outside the map). Arguments as in :meth:`box_points`."""
+        P = self.box_points(centers_xy, half_extents, yaws, spacing)
+        if P.shape[0] == 0:
+            return np.zeros(0)
+        return self.sample(P).max(axis=1)
+
+    def max_in_box(self, center_xy: object, half_extents_xy: object, yaw: float = 0.0) -> float:
+        """Highest surface (m) under one yawed rectangle; see :meth:`max_in_boxes`."""
+        return float(
+            self.max_in_boxes(
+                np.asarray(center_xy, dtype=float).reshape(1, 2),
+                np.asarray(half_extents_xy, dtype=float).reshape(2),
+                np.asarray([yaw]),
+            )[0]
+        )
+
+
+def _grid(
+    bounds: tuple[float, float, float, float], resolution: float
+) -> tuple[float, float, int, int]:
+    xmin, xmax, ymin, ymax = (float(b) for b in bounds)
+    if not (xmax > xmin and ymax > ymin and resolution > 0):
+        raise ValueError(f"bad heightmap bounds {bounds} or resolution {resolution}")
+    W = max(1, int(round((xmax - xmin) / resolution)))
+    H = max(1, int(round((ymax - ymin) / resolution)))
+    return xmin + resolution / 2, ymin + resolution / 2, H, W
+
+
+def heightmap_from_points(
+    points: np.ndarray,
+    bounds: tuple[float, float, float, float],
+    resolution: float = 0.003,
+    floor_z: float = 0.0,
+    max_fill_iterations: int = 200,
+) -> Heightmap:
+    """Bin world points (N,3) into a heightmap keeping the highest z per cell.
+
+    Points outside ``bounds = (xmin, xmax, ymin, ymax)`` or not finite are ignored.
+    Cells no point fell into (camera shadows, gaps between pixels) are filled
+    conservatively: repeatedly by the maximum of their already-known 8-neighbours (a
+    grey dilation), up to ``max_fill_iterations`` rings; cells still unknown after that
+    (no point anywhere near) become ``+inf`` (treated as obstacles). No cell is lower than
+    ``floor_z``.
+    """
+    x0, y0, H, W = _grid(bounds, resolution)
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    P = P[np.isfinite(P).all(axis=1)]
+    j = np.floor((P[:, 0] - x0) / resolution + 0.5).astype(np.int64)
+    i = np.floor((P[:, 1] - y0) / resolution + 0.5).astype(np.int64)
+    ok = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+    flat = np.full(H * W, -np.inf, dtype=np.float32)
+    np.maximum.at(flat, i[ok] * W + j[ok], P[ok, 2].astype(np.float32))
+    h = flat.reshape(H, W)
+    known = np.isfinite(h)
+    if not known.all():
+        kernel = np.ones((3, 3), np.uint8)
+        low = np.float32(-1e6)  # stand-in for "unknown" that cv2 can dilate over
+        work = np.where(known, h, low).astype(np.float32)
+        for _ in range(max_fill_iterations):
+            if known.all():
+                break
+            grown = cv2.dilate(work, kernel, borderType=cv2.BORDER_REPLICATE)
+            new = (~known) & (grown > low)
+            if not new.any():
+                break
+            work[new] = grown[new]
+            known |= new
+        h = np.where(known, work, np.float32(np.inf))
+    h = np.maximum(h, np.float32(floor_z))
+    return Heightmap(h.astype(np.float32), x0, y0, float(resolution), float(floor_z))
+
+
+def heightmap_from_depth(
+    depth: np.ndarray,
+    K: np.ndarray,
+    T_world_camera: np.ndarray,
+    bounds: tuple[float, float, float, float],
+    resolution: float = 0.003,
+    floor_z: float = 0.0,
+) -> Heightmap:
+    """Top-surface heightmap of a depth image.
+
+    ``depth`` (H,W) metres along the optical axis, ``K`` (3,3), ``T_world_camera`` (4,4);
+    ``bounds = (xmin, xmax, ymin, ymax)`` world metres of the map, ``resolution`` m per
+    cell, ``floor_z`` world z below which nothing is reported. Each valid pixel is
+    deprojected and binned into the orthographic grid (highest z wins); empty cells are
+    filled as in :func:`heightmap_from_points`.
+    """
+    P = deproject_depth(depth, K, T_world_camera).reshape(-1, 3)
+    return heightmap_from_points(P, bounds, resolution=resolution, floor_z=floor_z)

@@ -1,0 +1,5 @@
+name: cycle_a
+root:
+  sequence:
+    - dummy_status
+    - subtree: {file: cycle_b.yaml}

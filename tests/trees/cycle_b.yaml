@@ -1,0 +1,5 @@
+name: cycle_b
+root:
+  selector:
+    - subtree:
+        file: cycle_a.yaml

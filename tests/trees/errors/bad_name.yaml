@@ -1,0 +1,2 @@
+name: not an identifier
+root: dummy_status

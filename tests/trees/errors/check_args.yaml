@@ -1,0 +1,3 @@
+name: check_args
+root:
+  dummy_exclusive: {low: 2, high: 1}

@@ -1,0 +1,5 @@
+name: choices_list
+root:
+  dummy_config:
+    count: 1
+    policies: [suction, paralel_jaw]

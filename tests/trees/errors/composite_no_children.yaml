@@ -1,0 +1,4 @@
+name: composite_no_children
+root:
+  sequence:
+    memory: true

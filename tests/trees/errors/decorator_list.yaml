@@ -1,0 +1,3 @@
+name: decorator_list
+root:
+  inverter: [dummy_status, dummy_status]

@@ -1,0 +1,6 @@
+name: ill_typed
+root:
+  sequence:
+    - dummy_config:
+        count: 1
+        enabled: "yes please"

@@ -1,0 +1,3 @@
+name: minimum
+root:
+  dummy_config: {count: 0}

@@ -1,0 +1,5 @@
+name: misindented
+root:
+  sequence:
+    - dummy_config:
+      count: 2

@@ -1,0 +1,2 @@
+description: no name here
+root: dummy_status

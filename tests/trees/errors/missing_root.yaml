@@ -1,0 +1,2 @@
+name: missing_root
+description: no root here

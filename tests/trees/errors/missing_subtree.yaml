@@ -1,0 +1,4 @@
+name: missing_subtree
+root:
+  sequence:
+    - subtree: {file: ../sub/nope.yaml}

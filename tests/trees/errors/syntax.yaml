@@ -1,0 +1,5 @@
+name: syntax
+root:
+  sequence:
+    - dummy_status
+   - dummy_status

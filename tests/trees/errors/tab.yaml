@@ -1,0 +1,3 @@
+name: tab
+root:
+	dummy_status

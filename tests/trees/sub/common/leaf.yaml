@@ -1,0 +1,2 @@
+name: leaf_only
+root: {dummy_status: {name: from common}}
