@@ -97,8 +97,13 @@ def jaw_contacts(
     t0 = np.where(hit, t0, 0.0)
     t1 = np.where(hit, t1, 0.0)
     contacts = np.stack([C + t0[:, None] * A, C + t1[:, None] * A], axis=1)
-    normals = np.stack([rm.normals[np.maximum(f0, 0)], rm.normals[np.maximum(f1, 0)]], axis=1)
-    return contacts, normals, hit
+    n0 = rm.normals[np.maximum(f0, 0)]
+    n1 = rm.normals[np.maximum(f1, 0)]
+    # The outermost crossings enter / leave the object, so on a consistently wound closed
+    # mesh n0 faces -axis and n1 +axis already; enforcing it tolerates flipped faces.
+    n0 = n0 * np.where(np.einsum("ij,ij->i", n0, A) > 0, -1.0, 1.0)[:, None]
+    n1 = n1 * np.where(np.einsum("ij,ij->i", n1, A) < 0, -1.0, 1.0)[:, None]
+    return contacts, np.stack([n0, n1], axis=1), hit
 
 
 def robust_force_closure(
@@ -171,7 +176,9 @@ def sample_parallel_jaw_grasps(
     line from both sides. Pairs that fit (``width <= max_width``) and are in force closure
     are de-duplicated (centres within ``dedupe_radius`` m and axes within ``dedupe_angle``
     rad are one grasp) and scored by :func:`robust_force_closure` with ``n_perturb``
-    perturbations; grasps of quality 0 are dropped. Deterministic given ``seed``.
+    perturbations; grasps of quality 0 are dropped. Sorted by quality, ties broken by
+    the distance of the centre from the centre of mass (the frame origin), nearest first.
+    Deterministic given ``seed``.
     """
     rng = np.random.default_rng(seed)
     rm = ray_mesh(mesh)
@@ -212,9 +219,10 @@ def sample_parallel_jaw_grasps(
         normals[keep],
     )
     q = robust_force_closure(rm, centers, A, spec, n_perturb, rng=rng)
-    good = q > 0
-    order = np.argsort(-q[good], kind="stable")
-    sel = np.flatnonzero(good)[order]
+    good = np.flatnonzero(q > 0)
+    # best quality first; among equals, nearest the centre of mass (less gravity torque)
+    order = np.lexsort((np.linalg.norm(centers[good], axis=1), -q[good]))
+    sel = good[order]
     return ParallelJawGraspSet(
         centers[sel], A[sel], width[sel], contacts[sel], normals[sel], q[sel]
     )

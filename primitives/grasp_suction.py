@@ -210,6 +210,45 @@ def suction_quality(
     return (sealed & held).reshape(M, K).mean(axis=1)
 
 
+def _tool_clear(
+    P: np.ndarray, N: np.ndarray, heightmap: Heightmap, spec: SuctionSpec, offset: float
+) -> np.ndarray:
+    """Whether the tool cylinder above each contact is clear of the heap: (m,) bool.
+
+    ``P`` (m,3) contacts, ``N`` (m,3) unit outward normals (the tool axis). The cylinder
+    runs from ``offset`` to ``tool_length`` along the normal. Sampled: its bottom disc
+    (filled) and rings of its side, at most ``1.4 * resolution`` apart in xy, each point
+    checked against the 3x3-dilated heightmap (conservative to one cell). Points inside
+    the map and above its highest cell are clear without a look-up.
+    """
+    m = len(P)
+    if m == 0:
+        return np.zeros(0, dtype=bool)
+    step = 1.4 * heightmap.resolution
+    r, L = spec.tool_radius, spec.tool_length
+    # bottom disc: a square grid clipped to the radius, plus the rim ring below
+    g = np.arange(-r, r + 1e-12, step)
+    gx, gy = np.meshgrid(g, g)
+    inside = gx**2 + gy**2 <= r * r
+    gx, gy = gx[inside], gy[inside]
+    T1, T2 = orthonormal_basis(N)
+    disc = P[:, None, :] + offset * N[:, None, :]
+    disc = disc + gx[None, :, None] * T1[:, None, :] + gy[None, :, None] * T2[:, None, :]
+    n_ring = max(8, int(np.ceil(2 * np.pi * r / step)))
+    ring = rim_offsets(N, r, n_ring)  # (m,n_ring,3)
+    sin_tilt = float(np.sqrt(np.clip(1.0 - N[:, 2] ** 2, 0.0, 1.0)).max())
+    n_s = max(2, int(np.ceil((L - offset) * sin_tilt / step)) + 1)
+    s = np.linspace(offset, L, n_s)
+    side = P[:, None, None, :] + s[None, :, None, None] * N[:, None, None, :] + ring[:, None]
+    pts = np.concatenate([disc, side.reshape(m, -1, 3)], axis=1)  # (m,Q,3)
+    top = float(heightmap.heights.max())  # inf if any cell is unknown
+    low = (pts[..., 2] <= top) | ~heightmap.in_bounds(pts[..., :2])
+    clear = np.ones(pts.shape[:2], dtype=bool)
+    if low.any():
+        clear[low] = pts[low, 2] > heightmap.sample(pts[low][:, :2], dilated=True)
+    return clear.all(axis=1)
+
+
 def plan_suction(
     grasps: SuctionGraspSet,
     T_world_object: np.ndarray,
@@ -225,11 +264,11 @@ def plan_suction(
 
     Grasps whose approach (``-normal`` in the world) tilts more than ``max_tilt`` (rad)
     from straight down are skipped. The tool is a cylinder of ``tool_radius`` along the
-    outward normal from ``tool_offset`` m above the contact to ``tool_length``; points on
-    its axis and on circles of its radius (at most ~resolution apart along it) must all be
-    above the heightmap (cells outside the map are obstacles). Remaining grasps are ranked
-    by :func:`suction_quality` (``mass`` kg, ``seed``). Returns the best one (world frame)
-    and "", or None and a reason.
+    outward normal from ``tool_offset`` m above the contact to ``tool_length``; its bottom
+    disc and side (sampled densely enough, see ``_tool_clear``) must be above the
+    heightmap (cells outside the map are obstacles). Remaining grasps are ranked
+    by :func:`suction_quality` (``mass`` kg, ``seed``), ties going to the contact nearest
+    the centre of mass. Returns the best one (world frame) and "", or None and a reason.
     """
     M = len(grasps)
     if M == 0:
@@ -244,18 +283,7 @@ def plan_suction(
         return None, f"all {M} suction grasps approach more than {deg:.0f}° from vertical"
     idx = np.flatnonzero(up)
     P, N = P[idx], N[idx]
-    # sample the tool cylinder
-    step = max(0.6 * heightmap.resolution, 0.002)
-    s = np.arange(tool_offset, spec.tool_length + 1e-9, step)
-    if s[-1] < spec.tool_length - 1e-9:
-        s = np.append(s, spec.tool_length)
-    n_ring = max(8, int(np.ceil(2 * np.pi * spec.tool_radius / step)))
-    ring = rim_offsets(N, spec.tool_radius, n_ring)  # (m,n_ring,3)
-    ring = np.concatenate([np.zeros((len(idx), 1, 3)), ring], axis=1)
-    axis_pts = P[:, None, :] + s[None, :, None] * N[:, None, :]  # (m,S,3)
-    pts = axis_pts[:, :, None, :] + ring[:, None, :, :]  # (m,S,R,3)
-    top = heightmap.sample(pts[..., :2])
-    free = (pts[..., 2] > top).reshape(len(idx), -1).all(axis=1)
+    free = _tool_clear(P, N, heightmap, spec, tool_offset)
     if not free.any():
         msg = (
             f"all {n_up} suction grasps within {deg:.0f}° of vertical are blocked by the "
@@ -267,11 +295,13 @@ def plan_suction(
     fidx = idx[free]
     sub = SuctionGraspSet(grasps.points[fidx], grasps.normals[fidx], grasps.planarity[fidx])
     q = suction_quality(sub, T, mass, spec, seed=seed)
-    k = int(np.argmax(q))  # first of equals: the most planar
-    n_world = N[np.flatnonzero(free)[k]]
+    Pf = P[free]
+    # best quality; among equals the contact nearest the centre of mass, then most planar
+    k = int(np.lexsort((np.linalg.norm(Pf - T[:3, 3], axis=1), -q))[0])
+    n_world = N[free][k]
     g = SuctionGrasp(
         object_id=int(object_id),
-        point=vec3(P[np.flatnonzero(free)[k]]),
+        point=vec3(Pf[k]),
         approach=vec3(-n_world),
         quality=float(q[k]),
     )

@@ -14,6 +14,7 @@ along world +y, the column index ``j`` along world +x. ``heights[i, j]`` is the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -21,13 +22,14 @@ import numpy as np
 from primitives.geometry import deproject_depth
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Heightmap:
     """Top-surface heights on a regular xy grid (see the module docstring for the axes).
 
     ``heights`` (H,W) float32 world z in metres; ``x0, y0`` world xy (m) of the centre
     of cell (0,0); ``resolution`` cell side (m); ``floor_z`` the world z of the floor the
-    map was built over (no cell is lower).
+    map was built over (no cell is lower). Compared and hashed by identity (it holds an
+    array); treat ``heights`` as read-only.
     """
 
     heights: np.ndarray = field(repr=False)
@@ -111,16 +113,45 @@ class Heightmap:
         X, Y = np.meshgrid(x, y)
         return np.stack([X, Y], axis=-1)
 
-    # -- queries ----------------------------------------------------------------------
-    def sample(self, xy: np.ndarray) -> np.ndarray:
-        """Height (...,) of the cell containing each world point ``xy`` (...,2) (nearest
-        cell); ``+inf`` outside the map, so that leaving the map counts as a collision."""
-        i, j = self._ij_float(xy)
+    @cached_property
+    def heights_dilated(self) -> np.ndarray:
+        """(H,W) max of ``heights`` over each cell's 3x3 neighbourhood (computed once).
+
+        Sampling this at a point bounds the surface within one cell side of that point
+        in x and y, so a curve or area sampled at spacing <= ``1.4 * resolution`` here is
+        checked conservatively.
+        """
+        h = np.where(np.isfinite(self.heights), self.heights, np.float32(3e38))
+        d = cv2.dilate(h.astype(np.float32), np.ones((3, 3), np.uint8))
+        return np.where(d >= np.float32(3e38), np.float32(np.inf), d)
+
+    @cached_property
+    def _padded(self) -> np.ndarray:
+        """``heights`` with a border of +inf cells, flattened: (H+2)*(W+2)."""
+        return _pad_inf(self.heights)
+
+    @cached_property
+    def _padded_dilated(self) -> np.ndarray:
+        return _pad_inf(self.heights_dilated)
+
+    def _lookup(self, fi: np.ndarray, fj: np.ndarray, dilated: bool) -> np.ndarray:
+        """Heights at fractional padded indices (``cell index + 1.5``); +inf off the map."""
         H, W = self.shape
-        ok = (i >= 0) & (i < H) & (j >= 0) & (j < W)
-        ii = np.where(ok, i, 0).astype(np.int64)
-        jj = np.where(ok, j, 0).astype(np.int64)
-        return np.where(ok, self.heights[ii, jj].astype(float), np.inf)
+        i = np.clip(fi, 0, H + 1).astype(np.intp)
+        j = np.clip(fj, 0, W + 1).astype(np.intp)
+        flat = self._padded_dilated if dilated else self._padded
+        return flat[i * (W + 2) + j]
+
+    # -- queries ----------------------------------------------------------------------
+    def sample(self, xy: np.ndarray, dilated: bool = False) -> np.ndarray:
+        """Height (...,) of the cell containing each world point ``xy`` (...,2) (nearest
+        cell); ``+inf`` outside the map (or for NaN input), so that leaving the map counts
+        as a collision. With ``dilated``, the max over that cell's 3x3 neighbourhood
+        (:attr:`heights_dilated`)."""
+        xy = np.asarray(xy, dtype=float)
+        fi = np.nan_to_num((xy[..., 1] - self.y0) / self.resolution + 1.5, nan=-1.0)
+        fj = np.nan_to_num((xy[..., 0] - self.x0) / self.resolution + 1.5, nan=-1.0)
+        return self._lookup(fi, fj, dilated).astype(float)
 
     def box_points(
         self,
@@ -135,6 +166,19 @@ class Heightmap:
         ``centers_xy`` (M,2); ``half_extents`` (M,2) or (2,) along the rectangle's own
         (u, v) axes; ``yaws`` (M,) angle of the u axis from world +x (rad).
         """
+        C, lu, lv, c, s = self._box_local(centers_xy, half_extents, yaws, spacing, 1.0)
+        x = C[:, :1] + c * lu - s * lv
+        y = C[:, 1:] + s * lu + c * lv
+        return np.stack([x, y], axis=-1)
+
+    def _box_local(
+        self,
+        centers_xy: np.ndarray,
+        half_extents: np.ndarray,
+        yaws: np.ndarray,
+        spacing: float | None,
+        scale: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         C = np.atleast_2d(np.asarray(centers_xy, dtype=float))
         M = len(C)
         Hx = np.broadcast_to(np.asarray(half_extents, dtype=float), (M, 2))
@@ -146,13 +190,9 @@ class Heightmap:
         gu = np.linspace(-1.0, 1.0, nu) if nu > 1 else np.zeros(1)
         gv = np.linspace(-1.0, 1.0, nv) if nv > 1 else np.zeros(1)
         U, V = np.meshgrid(gu, gv, indexing="ij")
-        U, V = U.ravel(), V.ravel()  # (P,)
-        lu = Hx[:, :1] * U[None, :]  # (M,P)
-        lv = Hx[:, 1:] * V[None, :]
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        x = C[:, :1] + c * lu - s * lv
-        y = C[:, 1:] + s * lu + c * lv
-        return np.stack([x, y], axis=-1)
+        lu = (Hx[:, :1] * scale) * U.ravel()[None, :]  # (M,P)
+        lv = (Hx[:, 1:] * scale) * V.ravel()[None, :]
+        return C, lu, lv, np.cos(yaw)[:, None], np.sin(yaw)[:, None]
 
     def max_in_boxes(
         self,
@@ -163,10 +203,13 @@ class Heightmap:
     ) -> np.ndarray:
         """Highest surface (M,) under each of M yawed rectangles (``+inf`` if any part is
         outside the map). Arguments as in :meth:`box_points`."""
-        P = self.box_points(centers_xy, half_extents, yaws, spacing)
-        if P.shape[0] == 0:
+        inv = 1.0 / self.resolution
+        C, lu, lv, c, s = self._box_local(centers_xy, half_extents, yaws, spacing, inv)
+        if len(C) == 0:
             return np.zeros(0)
-        return self.sample(P).max(axis=1)
+        fj = ((C[:, 0] - self.x0) * inv + 1.5)[:, None] + (c * lu - s * lv)
+        fi = ((C[:, 1] - self.y0) * inv + 1.5)[:, None] + (s * lu + c * lv)
+        return self._lookup(fi, fj, False).max(axis=1).astype(float)
 
     def max_in_box(self, center_xy: object, half_extents_xy: object, yaw: float = 0.0) -> float:
         """Highest surface (m) under one yawed rectangle; see :meth:`max_in_boxes`."""
@@ -177,6 +220,13 @@ class Heightmap:
                 np.asarray([yaw]),
             )[0]
         )
+
+
+def _pad_inf(h: np.ndarray) -> np.ndarray:
+    H, W = h.shape
+    p = np.full((H + 2, W + 2), np.inf, dtype=np.float32)
+    p[1:-1, 1:-1] = h
+    return p.ravel()
 
 
 def _grid(

@@ -115,7 +115,9 @@ def test_best_sampled_grasp_on_box(box: Mesh, box_grasps: ParallelJawGraspSet) -
     g = box_grasps
     assert len(g) > 20
     assert g.qualities[0] > 0.8
-    assert (np.diff(g.qualities) <= 0).all() and (g.qualities > 0).all() and (g.qualities <= 1).all()
+    assert (
+        (np.diff(g.qualities) <= 0).all() and (g.qualities > 0).all() and (g.qualities <= 1).all()
+    )
     assert (g.widths <= ParallelJawSpec().max_width).all()
     np.testing.assert_allclose(np.linalg.norm(g.axes, axis=1), 1.0)
     np.testing.assert_allclose(g.centers, g.contacts.mean(axis=1), atol=1e-9)
@@ -232,7 +234,9 @@ def test_suction_quality_light_centre_vs_heavy_off_centre() -> None:
     q_bar = suction_quality(top([0.0, 0.10], 0.015), np.eye(4), mass=0.4, seed=3)
     assert q_bar[0] > 0.8
     assert q_bar[1] < 0.2 and q_bar[1] < q_bar[0]
-    np.testing.assert_array_equal(q_bar, suction_quality(top([0.0, 0.1], 0.015), np.eye(4), 0.4, seed=3))
+    np.testing.assert_array_equal(
+        q_bar, suction_quality(top([0.0, 0.1], 0.015), np.eye(4), 0.4, seed=3)
+    )
     # the pose matters: a 0.4 kg box held on its top centre is fine, but turned on its
     # side the same contact must carry the weight by friction and bending: it is not
     q_up = suction_quality(top([0.0], 0.04), np.eye(4), mass=0.4)

@@ -73,7 +73,9 @@ def test_quaternion_and_pose_round_trip() -> None:
         assert abs(abs(float(np.dot(q, q2))) - 1.0) < 1e-9  # same rotation (q ~ -q)
     # quarter turn about z maps x to y
     T = pose_matrix([1, 2, 3], [0, 0, math.sin(math.pi / 4), math.cos(math.pi / 4)])
-    np.testing.assert_allclose(transform_points(T, np.array([[1.0, 0, 0]])), [[1, 3, 3]], atol=1e-12)
+    np.testing.assert_allclose(
+        transform_points(T, np.array([[1.0, 0, 0]])), [[1, 3, 3]], atol=1e-12
+    )
     np.testing.assert_allclose(transform_vectors(T, np.array([1.0, 0, 0])), [0, 1, 0], atol=1e-12)
     np.testing.assert_allclose(invert_transform(T) @ T, np.eye(4), atol=1e-12)
 
@@ -144,7 +146,9 @@ def test_heightmap_grid_conventions() -> None:
     hm = Heightmap.flat((-0.1, 0.1, -0.05, 0.05), resolution=0.01, z=0.0)
     assert hm.shape == (10, 20)  # rows along y, columns along x
     np.testing.assert_allclose(hm.xy_of(np.array([[0, 0]])), [[-0.095, -0.045]])
-    np.testing.assert_array_equal(hm.cell_of(np.array([[-0.095, -0.045], [0.0951, 0.0]])), [[0, 0], [5, 19]])
+    np.testing.assert_array_equal(
+        hm.cell_of(np.array([[-0.095, -0.045], [0.0951, 0.0]])), [[0, 0], [5, 19]]
+    )
     np.testing.assert_array_equal(hm.cell_of(np.array([[5.0, -5.0]])), [[0, 19]])  # clipped
     assert hm.in_bounds(np.array([[0.0, 0.0], [0.2, 0.0]])).tolist() == [True, False]
     hm2 = hm.with_box((0.05, 0.0), (0.02, 0.01), 0.1)

@@ -190,8 +190,17 @@ def choose_target(fractions: Sequence[float], amodal_areas: Sequence[int]) -> in
     return order[0]
 
 
-def finish_heap(world: World, camera: Camera, seed: int, keys: Sequence[str]) -> Heap:
-    """Read the poses of the resting objects 0..N-1, render masks, choose the target."""
+def finish_heap(
+    world: World,
+    camera: Camera,
+    seed: int,
+    keys: Sequence[str],
+    timers: dict[str, float] | None = None,
+) -> Heap:
+    """Read the poses of the resting objects 0..N-1, render masks, choose the target.
+
+    Rendering time is added to ``timers["rendering"]`` if given.
+    """
     ids = list(range(len(keys)))
     poses = np.zeros((len(keys), 7))
     for oid in ids:
@@ -203,13 +212,15 @@ def finish_heap(world: World, camera: Camera, seed: int, keys: Sequence[str]) ->
         world.client,
         {oid: world.bodies[oid] for oid in ids},
         {oid: world.vertices_world(oid) for oid in ids},
-        world.timers,
+        timers,
     )
     amodal = [int(frame.amodal[oid].sum()) for oid in ids]
     modal = [int(frame.modal[oid].sum()) for oid in ids]
     fractions = [m / a if a else 0.0 for m, a in zip(modal, amodal, strict=True)]
     target = choose_target(fractions, amodal)
-    return Heap(seed=seed, models=tuple(keys), poses=poses, target=target, visible_fraction=fractions)
+    return Heap(
+        seed=seed, models=tuple(keys), poses=poses, target=target, visible_fraction=fractions
+    )
 
 
 def generate_heap(
@@ -220,6 +231,7 @@ def generate_heap(
     seed: int,
     split: SplitQuery = "all",
     config: HeapConfig | None = None,
+    timers: dict[str, float] | None = None,
 ) -> Heap:
     """Drop ``n`` objects sampled from ``object_set`` into ``world``'s bin; the heap at rest.
 
@@ -232,7 +244,9 @@ def generate_heap(
     for _attempt in range(cfg.max_attempts):
         keys = object_set.sample(n, rng, split)
         world.clear()
-        offset = np.clip(rng.normal(0.0, cfg.center_sigma, size=2), [-hx / 2, -hy / 2], [hx / 2, hy / 2])
+        offset = np.clip(
+            rng.normal(0.0, cfg.center_sigma, size=2), [-hx / 2, -hy / 2], [hx / 2, hy / 2]
+        )
         center_xy = np.asarray(b.center[:2]) + offset
         for oid, key in enumerate(keys):
             _drop(world, object_set, oid, key, center_xy, rng, cfg, new=True)
@@ -249,7 +263,7 @@ def generate_heap(
             out = _objects_out(world)
         if out:
             continue  # resample the whole heap from the same rng stream
-        return finish_heap(world, camera, seed, keys)
+        return finish_heap(world, camera, seed, keys, timers)
     raise RuntimeError(
         f"could not generate a heap of {n} objects inside the bin in {cfg.max_attempts} attempts"
     )

@@ -7,7 +7,7 @@ pybullet's deterministic pair ordering makes a replay from the same state bit-id
 
 from __future__ import annotations
 
-import time
+import contextlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -54,21 +54,16 @@ class World:
     """A pybullet client holding the bin, the ground and the heap's objects.
 
     Objects are addressed by their *object id* (their index in the heap); ``bodies`` maps
-    object ids still in the world to pybullet body ids. ``timers["physics"]`` accumulates
-    the wall seconds spent stepping and querying the simulation.
+    object ids still in the world to pybullet body ids; ``sim_time`` counts simulated
+    seconds since the last :meth:`clear`.
     """
 
     def __init__(
-        self,
-        bin: BinGeometry | None = None,
-        physics: PhysicsConfig | None = None,
-        timers: dict[str, float] | None = None,
+        self, bin: BinGeometry | None = None, physics: PhysicsConfig | None = None
     ) -> None:
         self.bin = bin if bin is not None else BinGeometry()
         self.physics = physics if physics is not None else PhysicsConfig()
         self.client = p.connect(p.DIRECT)
-        self.timers = timers if timers is not None else {}
-        self.timers.setdefault("physics", 0.0)
         self.bodies: dict[int, int] = {}
         self.models: dict[int, ObjectModel] = {}
         self.static_bodies: list[int] = []
@@ -178,7 +173,9 @@ class World:
 
     def pose(self, object_id: int) -> tuple[np.ndarray, np.ndarray]:
         """(position (3,) m, quaternion xyzw (4,)) of object ``object_id``."""
-        pos, orn = p.getBasePositionAndOrientation(self.bodies[object_id], physicsClientId=self.client)
+        pos, orn = p.getBasePositionAndOrientation(
+            self.bodies[object_id], physicsClientId=self.client
+        )
         return np.array(pos), np.array(orn)
 
     def pose_matrix(self, object_id: int) -> np.ndarray:
@@ -229,12 +226,10 @@ class World:
 
     def step(self, n: int = 1) -> None:
         """Advance the simulation ``n`` timesteps."""
-        t0 = time.perf_counter()
         c = self.client
         for _ in range(n):
             p.stepSimulation(physicsClientId=c)
         self.sim_time += n * self.physics.timestep
-        self.timers["physics"] += time.perf_counter() - t0
 
     def settle(
         self,
@@ -252,8 +247,6 @@ class World:
         ang_tol = cfg.rest_angular_speed * (lin_tol / cfg.rest_speed)
         ids = None if object_ids is None else list(object_ids)
         steps = 0
-        t0 = time.perf_counter()
-        phys0 = self.timers["physics"]
         while steps < max_steps:
             k = min(cfg.rest_check_every, max_steps - steps)
             self.step(k)
@@ -263,15 +256,11 @@ class World:
             lin, ang = self.max_speed(ids)
             if lin < lin_tol and ang < ang_tol:
                 break
-        # count the speed checks as physics time too
-        self.timers["physics"] = phys0 + (time.perf_counter() - t0)
         return steps
 
     def close(self) -> None:
         """Disconnect the pybullet client (idempotent)."""
         if self.client >= 0:
-            try:
+            with contextlib.suppress(p.error):
                 p.disconnect(physicsClientId=self.client)
-            except p.error:
-                pass
             self.client = -1

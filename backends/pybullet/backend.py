@@ -1,0 +1,245 @@
+"""PybulletBackend: the paper's simulated bin behind the Backend protocol.
+
+One backend owns one pybullet client (``p.connect(p.DIRECT)``); several backends can live
+in one process. ``reset(heap)`` rebuilds the world from nothing in the heap's resting
+state, so an episode replayed from the same heap, seed and actions is bit-identical.
+Actions complete synchronously inside :meth:`start`; :meth:`poll` hands the result over
+once.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from backends.base import ActionResult, BackendStatus
+from backends.pybullet import rollouts
+from backends.pybullet.camera import Camera, render_frame
+from backends.pybullet.heaps import (
+    Heap,
+    HeapConfig,
+    check_heap_size,
+    finish_heap,
+    generate_heap,
+    max_heap_size,
+)
+from backends.pybullet.objects import ObjectSet, SplitQuery
+from backends.pybullet.rollouts import RolloutConfig
+from backends.pybullet.world import PhysicsConfig, World
+from primitives.types import (
+    Action,
+    BinGeometry,
+    GroundTruth,
+    Mesh,
+    ObjectState,
+    Observation,
+)
+
+DEFAULT_BIN = BinGeometry()
+NOISE_STREAM = 0x5EED
+"""Mixed into the reset seed so execution noise is independent of heap generation draws."""
+
+
+class PybulletBackend:
+    """A simulated bin with an overhead RGB-D camera (see the package docstring).
+
+    ``object_set`` defaults to :meth:`ObjectSet.default`; ``bin`` the bin geometry;
+    ``width`` x ``height`` the image size (pixels); ``split`` which models heaps are drawn
+    from ("train", "test" or "all"). ``timers`` accumulates wall seconds spent in
+    ``"physics"`` (building, stepping and querying the world) and ``"rendering"``.
+    """
+
+    name = "pybullet"
+
+    def __init__(
+        self,
+        object_set: ObjectSet | None = None,
+        bin: BinGeometry = DEFAULT_BIN,
+        width: int = 320,
+        height: int = 240,
+        split: SplitQuery = "all",
+        camera_height: float = 0.75,
+        physics: PhysicsConfig | None = None,
+        heap_config: HeapConfig | None = None,
+        rollout_config: RolloutConfig | None = None,
+    ) -> None:
+        self.object_set = object_set if object_set is not None else ObjectSet.default()
+        self.object_set.keys(split)  # validates the split name
+        self.bin = bin
+        self.split: SplitQuery = split
+        self.heap_config = heap_config if heap_config is not None else HeapConfig()
+        self.rollout_config = rollout_config if rollout_config is not None else RolloutConfig()
+        self.camera = Camera.overhead(bin, width, height, camera_height)
+        self.max_heap_size = max_heap_size(bin.inner_size)
+        self.timers: dict[str, float] = {"physics": 0.0, "rendering": 0.0}
+        self.world = World(bin, physics)
+        self.heap: Heap | None = None
+        self._rng = np.random.default_rng(0)
+        self._pending: ActionResult | None = None
+        self._target_extracted = False
+
+    # ---- heaps -------------------------------------------------------------------------
+
+    def generate_heap(self, n: int, seed: int) -> Heap:
+        """A new heap of ``n`` objects from ``seed`` (deterministic); the backend is reset to it.
+
+        Raises ValueError if ``n`` < 1 or larger than :attr:`max_heap_size`.
+        """
+        check_heap_size(n, self.max_heap_size)
+        t0 = time.perf_counter()
+        r0 = self.timers["rendering"]
+        heap = generate_heap(
+            self.world,
+            self.camera,
+            self.object_set,
+            int(n),
+            int(seed),
+            split=self.split,
+            config=self.heap_config,
+            timers=self.timers,
+        )
+        self.timers["physics"] += time.perf_counter() - t0 - (self.timers["rendering"] - r0)
+        self.reset(heap)
+        return heap
+
+    def make_heap(
+        self,
+        models: Sequence[str],
+        poses: np.ndarray,
+        seed: int = 0,
+        settle: bool = True,
+    ) -> Heap:
+        """A heap from explicit models and poses ((N,7): position m, quaternion xyzw).
+
+        The objects are placed as given, optionally left to settle, then masks are rendered
+        and the most occluded object becomes the target. The backend is reset to the heap.
+        """
+        poses = np.asarray(poses, dtype=float).reshape(-1, 7)
+        if len(poses) != len(models):
+            raise ValueError(f"{len(models)} models but {len(poses)} poses")
+        check_heap_size(len(models), self.max_heap_size)
+        t0 = time.perf_counter()
+        r0 = self.timers["rendering"]
+        self._build(models, poses)
+        if settle:
+            self.world.settle(max_steps=self.heap_config.final_max_steps)
+        heap = finish_heap(self.world, self.camera, int(seed), tuple(models), self.timers)
+        self.timers["physics"] += time.perf_counter() - t0 - (self.timers["rendering"] - r0)
+        self.reset(heap)
+        return heap
+
+    def _build(self, models: Sequence[str], poses: np.ndarray) -> None:
+        for key in models:
+            if key not in self.object_set:
+                raise ValueError(f"unknown object model {key!r} in heap")
+        self.world.clear()
+        for oid, (key, pose) in enumerate(zip(models, poses, strict=True)):
+            self.world.add_object(oid, self.object_set.model(key), pose[:3], pose[3:])
+
+    # ---- Backend protocol --------------------------------------------------------------
+
+    def reset(self, heap: Heap, seed: int | None = None) -> None:
+        """Rebuild the world exactly in ``heap``'s resting state; seed the execution noise.
+
+        The noise rng is seeded from ``seed`` (default ``heap.seed``).
+        """
+        if not isinstance(heap, Heap):
+            raise TypeError(f"PybulletBackend.reset needs a Heap, got {type(heap).__name__}")
+        t0 = time.perf_counter()
+        self._build(heap.models, heap.poses)
+        self.timers["physics"] += time.perf_counter() - t0
+        self.heap = heap
+        s = heap.seed if seed is None else seed
+        self._rng = np.random.default_rng([int(s), NOISE_STREAM])
+        self._pending = None
+        self._target_extracted = False
+
+    def _require_heap(self) -> Heap:
+        if self.heap is None:
+            raise RuntimeError("the backend has no heap: call reset(heap) first")
+        return self.heap
+
+    def observe(self) -> Observation:
+        """RGB-D image of the bin with ground truth for every object still in it."""
+        heap = self._require_heap()
+        t0 = time.perf_counter()
+        r0 = self.timers["rendering"]
+        w = self.world
+        ids = sorted(w.bodies)
+        poses = {oid: w.pose_matrix(oid) for oid in ids}
+        verts = {
+            oid: np.asarray(w.models[oid].mesh.vertices) @ T[:3, :3].T + T[:3, 3]
+            for oid, T in poses.items()
+        }
+        frame = render_frame(self.camera, w.client, {oid: w.bodies[oid] for oid in ids}, verts)
+        objects = tuple(
+            ObjectState(
+                id=oid,
+                model=w.models[oid].key,
+                pose=poses[oid],
+                modal=frame.modal[oid],
+                amodal=frame.amodal[oid],
+                mesh=w.models[oid].mesh,
+                mass=w.models[oid].mass,
+            )
+            for oid in ids
+        )
+        target = heap.target if heap.target in w.bodies else None
+        obs = Observation(
+            rgb=frame.rgb,
+            depth=frame.depth,
+            K=self.camera.K.copy(),
+            T_world_camera=self.camera.T_world_camera.copy(),
+            bin=self.bin,
+            ground_truth=GroundTruth(objects=objects, target_id=target),
+        )
+        self.timers["rendering"] = r0 + time.perf_counter() - t0
+        return obs
+
+    def start(self, action: Action) -> None:
+        """Execute ``action`` to completion (this backend never leaves one running)."""
+        heap = self._require_heap()
+        t0 = time.perf_counter()
+        result = rollouts.execute(self.world, action, self._rng, self.rollout_config)
+        self.timers["physics"] += time.perf_counter() - t0
+        if result.lifted is not None and result.lifted == heap.target:
+            self._target_extracted = True
+        self._pending = result
+
+    def poll(self) -> ActionResult | None:
+        """The last action's result, once; None afterwards (and before any action)."""
+        r, self._pending = self._pending, None
+        return r
+
+    def status(self) -> BackendStatus:
+        heap = self._require_heap()
+        return BackendStatus(
+            target_extracted=self._target_extracted,
+            target_in_bin=heap.target in self.world.bodies,
+            objects_in_bin=len(self.world.bodies),
+        )
+
+    def close(self) -> None:
+        """Disconnect from pybullet (idempotent)."""
+        self.world.close()
+
+    # ---- extras ------------------------------------------------------------------------
+
+    def mesh_of(self, object_id: int) -> Mesh:
+        """The convex mesh (object frame) of heap object ``object_id``, in the bin or not."""
+        heap = self._require_heap()
+        if not 0 <= object_id < len(heap.models):
+            raise KeyError(object_id)
+        return self.object_set.model(heap.models[object_id]).mesh
+
+    def object_ids_in_bin(self) -> list[int]:
+        """Ids (heap indices) of the objects still in the bin, ascending."""
+        return sorted(self.world.bodies)
+
+    def __enter__(self) -> PybulletBackend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
