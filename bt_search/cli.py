@@ -124,7 +124,7 @@ def run_one(
         planner = GraspPlanner(cache_dir=cache_dir())
         frames: list = []
         first: dict = {}
-        final_text = {"tree": ""}
+        texts: dict[str, str] = {"tree": "", "previous": ""}
 
         def on_tick(bt, status) -> None:
             episode = py_trees.blackboard.Blackboard.get("/episode")
@@ -132,8 +132,13 @@ def run_one(
             first.setdefault("obs", obs)
             if out is not None and len(episode.steps) > len(frames):
                 frames.append((obs, episode.steps[-1]))
-            if capture_tree and status != py_trees.common.Status.RUNNING:
-                final_text["tree"] = ascii_tree(bt.root, show_status=True)
+            if capture_tree:
+                text = ascii_tree(bt.root, show_status=True)
+                if status == py_trees.common.Status.SUCCESS and texts["previous"]:
+                    # the final tick only checks target_extracted: show the timestep before it
+                    head = "\n".join(text.splitlines()[:2])
+                    text = f"{texts['previous']}\nnext tick (the episode ends):\n{head}"
+                texts["previous"], texts["tree"] = text, text
 
         result = run_episode(tree, backend, heap, seed, planner=planner, on_tick=on_tick)
         if out is not None:
@@ -151,7 +156,7 @@ def run_one(
             if images:
                 write_png(out / "episode.png", contact_sheet(images))
             (out / "result.json").write_text(json.dumps(result.to_json(), indent=2) + "\n")
-        return result, final_text["tree"]
+        return result, texts["tree"]
     finally:
         backend.close()
 
@@ -162,7 +167,7 @@ def _print_result(result, out: Path | None) -> None:
     vis = result.target_visible_fraction
     print(
         f"{result.tree} on a {result.heap_size}-object heap (seed {result.seed}): "
-        f"{verdict} in {result.n_actions} actions" + (f" ({counts})" if counts else "")
+        f"{verdict} in {result.n_actions} action{'' if result.n_actions == 1 else 's'}" + (f" ({counts})" if counts else "")
     )
     if vis is not None:
         print(f"target: object {result.target}, {100 * vis:.0f}% visible at the start")

@@ -91,13 +91,13 @@ class PybulletBackend:
         t0 = time.perf_counter()
         r0 = self.timers["rendering"]
         heap = generate_heap(
-            self.world,
-            self.camera,
-            self.object_set,
             int(n),
             int(seed),
+            self.object_set,
             split=self.split,
             config=self.heap_config,
+            world=self.world,
+            camera=self.camera,
             timers=self.timers,
         )
         self.timers["physics"] += time.perf_counter() - t0 - (self.timers["rendering"] - r0)

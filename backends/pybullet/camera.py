@@ -145,14 +145,19 @@ class Camera:
         v1 = min(int(np.ceil(hull[:, 1].max())), H - 1)
         if len(hull) < 3 or u0 > u1 or v0 > v1:
             return mask
-        vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
-        a = hull
-        b = np.roll(hull, -1, axis=0)
-        # cross((b - a), (pixel - a)) has one sign inside for an ordered convex polygon
-        cross = (b[:, 0] - a[:, 0])[:, None, None] * (vv[None] - a[:, 1, None, None]) - (
-            b[:, 1] - a[:, 1]
-        )[:, None, None] * (uu[None] - a[:, 0, None, None])
-        inside = np.all(cross >= 0, axis=0) | np.all(cross <= 0, axis=0)
+        # each pixel row cuts the convex polygon in one interval of u
+        vs = np.arange(v0, v1 + 1, dtype=np.float64)[:, None]
+        a, b = hull, np.roll(hull, -1, axis=0)
+        lo = np.minimum(a[:, 1], b[:, 1])
+        hi = np.maximum(a[:, 1], b[:, 1])
+        dv = b[:, 1] - a[:, 1]
+        crosses = (vs >= lo) & (vs <= hi) & (hi > lo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = a[:, 0] + (vs - a[:, 1]) / dv * (b[:, 0] - a[:, 0])
+        u_min = np.where(crosses, u, np.inf).min(axis=1)
+        u_max = np.where(crosses, u, -np.inf).max(axis=1)
+        cols = np.arange(u0, u1 + 1, dtype=np.float64)[None, :]
+        inside = (cols >= u_min[:, None]) & (cols <= u_max[:, None])
         mask[v0 : v1 + 1, u0 : u1 + 1] = inside
         return mask
 

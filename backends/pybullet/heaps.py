@@ -224,19 +224,41 @@ def finish_heap(
 
 
 def generate_heap(
-    world: World,
-    camera: Camera,
-    object_set: ObjectSet,
     n: int,
     seed: int,
+    object_set: ObjectSet | None = None,
+    *,
     split: SplitQuery = "all",
     config: HeapConfig | None = None,
+    world: World | None = None,
+    camera: Camera | None = None,
     timers: dict[str, float] | None = None,
 ) -> Heap:
-    """Drop ``n`` objects sampled from ``object_set`` into ``world``'s bin; the heap at rest.
+    """Drop ``n`` objects sampled from ``object_set`` (default: the full set) into a bin;
+    the heap at rest.
 
-    Leaves ``world`` holding the heap (objects 0..n-1) as it came to rest.
+    ``world`` is the simulation to use (left holding the heap, objects 0..n-1, as it came
+    to rest); without one a temporary world with the default bin is made and closed.
+    ``camera`` renders the masks (default: the overhead camera of that bin). The size is
+    not checked here (see :func:`check_heap_size`).
     """
+    if world is None:
+        tmp = World()
+        try:
+            return generate_heap(
+                n,
+                seed,
+                object_set,
+                split=split,
+                config=config,
+                world=tmp,
+                camera=camera,
+                timers=timers,
+            )
+        finally:
+            tmp.close()
+    object_set = object_set if object_set is not None else ObjectSet.default()
+    camera = camera if camera is not None else Camera.overhead(world.bin)
     cfg = config if config is not None else HeapConfig()
     rng = np.random.default_rng(seed)
     b = world.bin

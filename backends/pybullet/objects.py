@@ -26,7 +26,7 @@ import colorsys
 import functools
 import os
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -274,6 +274,11 @@ class ObjectSet:
     def __contains__(self, key: object) -> bool:
         return key in self._split
 
+    @property
+    def n_loaded(self) -> int:
+        """How many models have been built so far."""
+        return len(self._models)
+
     def keys(self, split: SplitQuery = "all") -> tuple[str, ...]:
         """Sorted keys of the models in ``split`` ("train", "test" or "all")."""
         if split == "all":
@@ -349,8 +354,3 @@ class ObjectSet:
             color=(float(r), float(g), float(b), 1.0),
             inertia=(float(inertia[0]), float(inertia[1]), float(inertia[2])),
         )
-
-
-def models_of(object_set: ObjectSet, keys: Sequence[str]) -> list[ObjectModel]:
-    """The models of ``keys``, in order."""
-    return [object_set.model(k) for k in keys]

@@ -38,24 +38,34 @@ class RolloutConfig:
     Noise: ``position_noise`` std of each coordinate of a grasp centre / contact point and
     of a push's start and end (xy); ``angle_noise`` RMS tilt of the grasp axis and approach
     (a random rotation whose vector has per-component std ``angle_noise / sqrt(2)``).
-    Collision: a tool penetrating any body deeper than ``penetration_tolerance`` collides;
-    the parallel-jaw gripper is also checked at ``descent_samples`` poses on the way down
-    from ``descent_height`` above its pose, along the approach. The palm is a
-    ``palm_height`` slab above the fingers covering the fingers and the gap between them.
+
+    Collision: a tool penetrating any body deeper than ``penetration_tolerance`` collides.
+    The parallel-jaw gripper (fingers from the ParallelJawSpec, a ``palm_height`` slab
+    above them covering the fingers and the gap) is also checked at ``descent_samples``
+    poses on its vertical way down from ``descent_height`` above its pose (as the grasp
+    planner assumes); like a guarded move, it stops on the bin floor if its fingertips
+    would reach at most ``floor_stop_max`` into it (so execution noise does not turn a
+    grasp just above the floor into a collision). The suction tool is a cylinder
+    (SuctionSpec) starting ``suction_tool_offset`` behind the contact. Contacts come from
+    a ``ray_grid`` (across x up each finger) of rays.
+
     Lift: the object is held by a fixed constraint at its pose whose force is limited to
-    its weight plus ``lift_extra_force`` (capped by the grip, 2 mu F) for parallel jaws, and
-    to the vacuum force for suction; the constraint rises at ``lift_speed`` up to
+    its weight plus ``lift_extra_force`` (capped by the grip, 2 mu F) for parallel jaws,
+    and to the vacuum force for suction; the constraint rises at ``lift_speed`` up to
     ``lift_height`` above the rim. The object is out once its lowest point is
     ``lift_clearance`` above the rim with nothing resting on it (or at the top); if it
     lags its constraint by more than ``pinned_lag`` below the rim it is pinned, released
-    and the grasp fails. Push: a box of ``push.tool_half_extents`` (along, across the push)
-    and ``push_tool_height`` tall, of ``push_tool_mass``, driven at ``push_speed`` by a
-    constraint of at most ``push_max_force``; like a force-limited robot it stops where the
-    contact forces on it exceed ``push_force_limit`` or it lags its goal by more than
-    ``push_blocked_lag`` (blocked: pressing a rigid heap against a rigid wall would
-    otherwise squeeze objects through the 1 cm wall). After an action everything settles for at
-    most ``settle_max_steps`` steps; a push that displaced nothing by more than
+    and the grasp fails.
+
+    Push: a box of ``push.tool_half_extents`` (along, across the push) and
+    ``push_tool_height`` tall, of ``push_tool_mass``, driven at ``push_speed`` by a
+    constraint of at most ``push_max_force``; like a force-limited robot it stops where
+    the contact forces on it exceed ``push_force_limit`` or it lags its goal by more than
+    ``push_blocked_lag`` (pressing a rigid heap against a rigid wall would otherwise
+    squeeze objects through the 1 cm wall). A push that displaced nothing by more than
     ``moved_threshold`` reports ``nothing``.
+
+    After an action everything settles for at most ``settle_max_steps`` steps.
     """
 
     position_noise: float = 0.0015
@@ -63,7 +73,9 @@ class RolloutConfig:
     penetration_tolerance: float = 0.001
     descent_height: float = 0.10
     descent_samples: int = 5
+    floor_stop_max: float = 0.01
     palm_height: float = 0.02
+    suction_tool_offset: float = 0.005
     ray_grid: tuple[int, int] = (3, 4)
     lift_speed: float = 0.5
     lift_height: float = 0.30
@@ -100,10 +112,10 @@ def perturb(action: Action, rng: np.random.Generator, cfg: RolloutConfig) -> Act
     if isinstance(action, ParallelJawGrasp):
         R = _small_rotation(rng, cfg.angle_noise)
         c = np.asarray(action.center) + rng.normal(0.0, cfg.position_noise, size=3)
-        axis = normalize(R @ np.asarray(action.axis, dtype=float))
-        approach = np.asarray(action.approach, dtype=float)
-        approach = normalize(R @ (approach - (approach @ axis) * axis))
-        approach = normalize(approach - (approach @ axis) * axis)
+        axis0 = normalize(np.asarray(action.axis, dtype=float))
+        approach0 = np.asarray(action.approach, dtype=float)
+        approach0 = normalize(approach0 - (approach0 @ axis0) * axis0)
+        axis, approach = R @ axis0, R @ approach0  # still orthonormal
         return dataclasses.replace(action, center=_v(c), axis=_v(axis), approach=_v(approach))
     if isinstance(action, SuctionGrasp):
         R = _small_rotation(rng, cfg.angle_noise)
@@ -186,6 +198,15 @@ class _Probe:
                     if -pt[8] > worst:
                         worst, who = -pt[8], other
         return worst, who
+
+    def depth_against(self, other: int) -> float:
+        """Largest penetration depth (m) of any probe body into body ``other``."""
+        c = self.world.client
+        worst = 0.0
+        for body in self.bodies:
+            for pt in p.getClosestPoints(body, other, 0.0, physicsClientId=c):
+                worst = max(worst, -pt[8])
+        return worst
 
     def remove(self) -> None:
         for body in self.bodies:
@@ -318,9 +339,17 @@ def _world_result(action: Action, outcome: str, message: str) -> ActionResult:
 
 
 def _jaw_rays(
-    world: World, g: ParallelJawGrasp, cfg: RolloutConfig
-) -> tuple[list[tuple[int | None, np.ndarray, np.ndarray]], str]:
-    """For each finger: (first body touched, contact point, outward normal) from ray casts."""
+    world: World, g: ParallelJawGrasp, target: int, cfg: RolloutConfig
+) -> list[tuple[int | None, np.ndarray, np.ndarray]]:
+    """For each finger (-axis side, +axis side): what it touches first as it closes.
+
+    Rays are cast along the axis from a grid over the finger's inner face (``ray_grid``:
+    across the finger x up it, the grasp centre's height included) towards the other
+    finger. Returns (body touched first, contact point, outward normal). If that body is
+    the target, the contact is where the central ray (the grasp line, as in the grasp
+    planner's contact model) meets it, or, if the central ray misses it, the centroid of
+    the first-touching rays.
+    """
     spec = cfg.parallel_jaw
     c = np.asarray(g.center)
     a = normalize(np.asarray(g.axis, dtype=float))
@@ -328,28 +357,36 @@ def _jaw_rays(
     app = normalize(app - (app @ a) * a)
     side = np.cross(app, a)
     n_across, n_along = cfg.ray_grid
-    across = np.linspace(-0.35, 0.35, n_across) * spec.finger_width
-    # pad samples from just above the fingertip up the finger, relative to the centre
-    along = np.linspace(spec.tip_depth - 0.002, -0.02, n_along)
+    across = np.linspace(-0.35, 0.35, max(n_across, 1)) * spec.finger_width
+    along = np.linspace(spec.tip_depth - 0.002, -0.02, max(n_along - 1, 1))
+    across = np.unique(np.append(across, 0.0))
+    along = np.unique(np.append(along, 0.0))
     offs = (across[:, None, None] * side + along[None, :, None] * app).reshape(-1, 3)
-    half = g.width / 2
-    out = []
+    centre = int(np.argmin(np.linalg.norm(offs, axis=1)))
+    tol = 0.001 / max(g.width, 1e-6)  # 1 mm, as a ray fraction
+    out: list[tuple[int | None, np.ndarray, np.ndarray]] = []
     for sign in (-1.0, 1.0):
-        starts = c + sign * half * a + offs
+        starts = c + sign * (g.width / 2) * a + offs
         ends = starts - sign * g.width * a
         hits = p.rayTestBatch(starts.tolist(), ends.tolist(), physicsClientId=world.client)
-        best = [(h[2], h) for h in hits if h[0] >= 0]
-        if not best:
+        touched = [h for h in hits if h[0] >= 0]
+        if not touched:
             out.append((None, np.zeros(3), np.zeros(3)))
             continue
-        fmin = min(f for f, _ in best)
-        first = [h for f, h in best if f <= fmin + 0.001 / max(g.width, 1e-6)]
-        body = min(first, key=lambda h: h[2])[0]
-        same = [h for h in first if h[0] == body]
-        point = np.mean([h[3] for h in same], axis=0)
-        normal = normalize(np.sum([h[4] for h in same], axis=0))
-        out.append((body, point, normal))
-    return out, ""
+        fmin = min(h[2] for h in touched)
+        first = [h for h in touched if h[2] <= fmin + tol]
+        others = [h for h in first if h[0] != target]
+        if others:
+            out.append((min(others, key=lambda h: h[2])[0], np.zeros(3), np.zeros(3)))
+            continue
+        h = hits[centre]
+        if h[0] == target:
+            out.append((target, np.asarray(h[3]), normalize(np.asarray(h[4]))))
+        else:
+            point = np.mean([h[3] for h in first], axis=0)
+            normal = normalize(np.sum([h[4] for h in first], axis=0))
+            out.append((target, point, normal))
+    return out
 
 
 def parallel_jaw(
@@ -378,19 +415,29 @@ def parallel_jaw(
         _Shape("box", (spec.finger_thickness / 2, spec.finger_width / 2, spec.finger_length / 2)),
         _Shape("box", (half_w + spec.finger_thickness, spec.finger_width / 2, cfg.palm_height / 2)),
     ]
+
+    def tool_poses(centre: np.ndarray) -> list[tuple[np.ndarray, list[float]]]:
+        off = (half_w + spec.finger_thickness / 2) * a
+        return [
+            (centre - off + finger_c * app, quat),
+            (centre + off + finger_c * app, quat),
+            (centre + palm_c * app, quat),
+        ]
+
+    note = ""
     probe = _Probe(world, shapes)
     try:
+        # guarded descent: fingertips that reach the bin floor stop on it
+        probe.place(tool_poses(c))
+        floor = probe.depth_against(world.floor_body)
+        if cfg.penetration_tolerance < floor <= cfg.floor_stop_max and app[2] < -0.7:
+            c = c - app * (floor / -app[2] + 0.0005)
+            g = dataclasses.replace(g, center=_v(c))
+            note = f"; fingertips stopped on the bin floor {floor * 1000:.1f} mm higher"
         n = max(cfg.descent_samples, 1)
         for k in range(n):
             lift = cfg.descent_height * (n - 1 - k) / max(n - 1, 1)
-            base = c - lift * app
-            probe.place(
-                [
-                    (base - (half_w + spec.finger_thickness / 2) * a + finger_c * app, quat),
-                    (base + (half_w + spec.finger_thickness / 2) * a + finger_c * app, quat),
-                    (base + palm_c * app, quat),
-                ]
-            )
+            probe.place(tool_poses(c + lift * np.array([0.0, 0.0, 1.0])))
             depth, body = probe.deepest()
             if depth > cfg.penetration_tolerance:
                 where = "at the grasp pose" if lift == 0 else f"{lift * 100:.1f} cm above it"
@@ -403,7 +450,7 @@ def parallel_jaw(
     finally:
         probe.remove()
     target = world.bodies[oid]
-    (b1, p1, n1), (b2, p2, n2) = _jaw_rays(world, g, cfg)[0]
+    (b1, p1, n1), (b2, p2, n2) = _jaw_rays(world, g, target, cfg)
     for b in (b1, b2):
         if b is None:
             return _world_result(commanded, "nothing", "the jaws closed on nothing")
@@ -423,8 +470,9 @@ def parallel_jaw(
     hold = min(2 * spec.mu * spec.grip_force, model.mass * GRAVITY + cfg.lift_extra_force)
     lifted, why, _ = _lift(world, oid, hold, cfg)
     if lifted:
-        return _finish(world, commanded, "lifted", cfg, t0, f"object {oid} lifted out", lifted=oid)
-    return _finish(world, commanded, "nothing", cfg, t0, f"object {oid} {why}")
+        msg = f"object {oid} lifted out{note}"
+        return _finish(world, commanded, "lifted", cfg, t0, msg, lifted=oid)
+    return _finish(world, commanded, "nothing", cfg, t0, f"object {oid} {why}{note}")
 
 
 # ---- suction ----------------------------------------------------------------------------
@@ -439,7 +487,7 @@ def suction(world: World, g: SuctionGrasp, cfg: RolloutConfig, commanded: Action
         return _world_result(commanded, "nothing", f"object {oid} is not in the bin")
     pt = np.asarray(g.point, dtype=float)
     app = normalize(np.asarray(g.approach, dtype=float))
-    offset = 0.003
+    offset = cfg.suction_tool_offset
     t1, _ = orthonormal_basis(app[None])
     quat = _frame_quat(t1[0], -app)
     centre = pt - app * (offset + spec.tool_length / 2)

@@ -44,7 +44,9 @@ class PhysicsConfig:
     object_friction: float = 0.5
     bin_friction: float = 0.5
     rolling_friction: float = 1e-3
-    spinning_friction: float = 1e-3
+    spinning_friction: float = 0.0
+    linear_damping: float = 0.04
+    angular_damping: float = 0.04
     rest_speed: float = 0.01
     rest_angular_speed: float = 0.1
     rest_check_every: int = 8
@@ -67,6 +69,7 @@ class World:
         self.bodies: dict[int, int] = {}
         self.models: dict[int, ObjectModel] = {}
         self.static_bodies: list[int] = []
+        self.floor_body = -1
         self.sim_time = 0.0
         self.clear()
 
@@ -94,27 +97,64 @@ class World:
         cx, cy, z0 = b.center
         hx, hy = b.inner_size[0] / 2, b.inner_size[1] / 2
         t, h = b.wall_thickness, b.wall_height
-        # ground: a large slab whose top is level with the underside of the bin floor
-        self._static_box((1.5, 1.5, 0.01), (cx, cy, z0 - t - 0.01), GROUND_COLOR)
-        # bin floor (top at z0) and four walls standing on it
-        self._static_box((hx + t, hy + t, t / 2), (cx, cy, z0 - t / 2), BIN_COLOR)
+        # Collision: a large ground slab whose top is level with the underside of the bin
+        # floor, the bin floor (top at z0) and four walls standing on it. Visuals are drawn
+        # separately so that every pixel is rasterised about once (TinyRenderer costs
+        # ~0.2 us per covered pixel per triangle and culls nothing): the ground is a frame of
+        # quads around the bin, the floor a quad, the walls boxes.
+        g = z0 - t
+        self._static_box((1.5, 1.5, 0.01), (cx, cy, g - 0.01))
+        self.floor_body = self._static_box((hx + t, hy + t, t / 2), (cx, cy, z0 - t / 2))
         self._static_box((t / 2, hy + t, h / 2), (cx + hx + t / 2, cy, z0 + h / 2), BIN_COLOR)
         self._static_box((t / 2, hy + t, h / 2), (cx - hx - t / 2, cy, z0 + h / 2), BIN_COLOR)
         self._static_box((hx, t / 2, h / 2), (cx, cy + hy + t / 2, z0 + h / 2), BIN_COLOR)
         self._static_box((hx, t / 2, h / 2), (cx, cy - hy - t / 2, z0 + h / 2), BIN_COLOR)
+        self._quad((cx - hx, cx + hx, cy - hy, cy + hy), z0, BIN_COLOR)
+        ox, oy, R = hx + t, hy + t, 1.0
+        self._quad((cx - R, cx - ox, cy - R, cy + R), g, GROUND_COLOR)
+        self._quad((cx + ox, cx + R, cy - R, cy + R), g, GROUND_COLOR)
+        self._quad((cx - ox, cx + ox, cy - R, cy - oy), g, GROUND_COLOR)
+        self._quad((cx - ox, cx + ox, cy + oy, cy + R), g, GROUND_COLOR)
 
     def _static_box(
-        self, half: tuple[float, float, float], pos: tuple[float, float, float], rgba: tuple
+        self,
+        half: tuple[float, float, float],
+        pos: tuple[float, float, float],
+        rgba: tuple[float, float, float, float] | None = None,
     ) -> int:
+        """A static box (drawn only if ``rgba`` is given)."""
         c = self.client
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        # a body without a visual shape is drawn from its collision shape; an undrawn one
+        # gets a speck hidden inside it instead
         vis = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, specularColor=(0, 0, 0), physicsClientId=c
+            p.GEOM_BOX,
+            halfExtents=half if rgba is not None else (1e-5, 1e-5, 1e-5),
+            rgbaColor=rgba if rgba is not None else BIN_COLOR,
+            specularColor=(0, 0, 0),
+            physicsClientId=c,
         )
         body = p.createMultiBody(0.0, col, vis, pos, physicsClientId=c)
         p.changeDynamics(body, -1, lateralFriction=self.physics.bin_friction, physicsClientId=c)
         self.static_bodies.append(body)
         return body
+
+    def _quad(
+        self, rect: tuple[float, float, float, float], z: float, rgba: tuple[float, ...]
+    ) -> int:
+        """A visual-only horizontal rectangle (xmin, xmax, ymin, ymax) at height ``z``."""
+        c = self.client
+        x0, x1, y0, y1 = rect
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=[[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]],
+            indices=[0, 1, 2, 0, 2, 3],
+            normals=[[0.0, 0.0, 1.0]] * 4,
+            rgbaColor=rgba,
+            specularColor=(0, 0, 0),
+            physicsClientId=c,
+        )
+        return p.createMultiBody(0.0, -1, vis, (0.0, 0.0, 0.0), physicsClientId=c)
 
     def add_object(
         self,
@@ -156,6 +196,8 @@ class World:
             lateralFriction=cfg.object_friction,
             rollingFriction=cfg.rolling_friction,
             spinningFriction=cfg.spinning_friction,
+            linearDamping=cfg.linear_damping,
+            angularDamping=cfg.angular_damping,
             localInertiaDiagonal=list(model.inertia),
             physicsClientId=c,
         )
@@ -186,7 +228,9 @@ class World:
         T[:3, 3] = pos
         return T
 
-    def set_pose(self, object_id: int, position: Iterable[float], orientation: Iterable[float]):
+    def set_pose(
+        self, object_id: int, position: Iterable[float], orientation: Iterable[float]
+    ) -> None:
         """Teleport object ``object_id`` and zero its velocity."""
         c = self.client
         body = self.bodies[object_id]
@@ -257,6 +301,10 @@ class World:
             if lin < lin_tol and ang < ang_tol:
                 break
         return steps
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close()
 
     def close(self) -> None:
         """Disconnect the pybullet client (idempotent)."""

@@ -1,0 +1,91 @@
+"""The simulated object set: size, split, laziness and the shape of every model's mesh."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from backends.pybullet.objects import (
+    LARGEST_EXTENT,
+    MASS_RANGE,
+    MAX_HULL_VERTICES,
+    SMALLEST_EXTENT,
+    ObjectSet,
+)
+
+
+@pytest.fixture(scope="module")
+def object_set() -> ObjectSet:
+    return ObjectSet.default()
+
+
+def test_at_least_1600_models_from_both_sources(object_set: ObjectSet) -> None:
+    keys = object_set.keys()
+    assert len(keys) >= 1600
+    assert len(set(keys)) == len(keys)
+    assert sum(k.startswith("random_urdfs/") for k in keys) >= 990
+    assert sum(k.startswith("procedural/") for k in keys) >= 600
+    assert "random_urdfs/042" in object_set
+    assert "procedural/box_017" in object_set
+
+
+def test_listing_is_lazy() -> None:
+    fresh = ObjectSet()
+    assert len(fresh) >= 1600
+    assert fresh.n_loaded == 0
+    fresh.model("procedural/pen_003")
+    assert fresh.n_loaded == 1
+
+
+def test_split_is_fixed_and_80_20(object_set: ObjectSet) -> None:
+    test_keys = object_set.keys("test")
+    assert ObjectSet().keys("test") == test_keys  # same in a new instance
+    frac = len(test_keys) / len(object_set)
+    assert 0.19 <= frac <= 0.21
+    assert set(test_keys) | set(object_set.keys("train")) == set(object_set.keys())
+    assert not set(test_keys) & set(object_set.keys("train"))
+    assert object_set.model(test_keys[0]).split == "test"
+    with pytest.raises(ValueError, match="unknown split"):
+        object_set.keys("validation")  # type: ignore[arg-type]
+
+
+def test_sampling_respects_the_split_and_the_seed(object_set: ObjectSet) -> None:
+    a = object_set.sample(15, np.random.default_rng(7), split="test")
+    b = object_set.sample(15, np.random.default_rng(7), split="test")
+    assert a == b and len(set(a)) == 15
+    assert all(object_set.split_of(k) == "test" for k in a)
+
+
+def test_models_are_convex_centred_and_sized(object_set: ObjectSet) -> None:
+    rng = np.random.default_rng(0)
+    keys = list(object_set.sample(40, rng)) + ["random_urdfs/042", "procedural/pen_000"]
+    for key in keys:
+        m = object_set.model(key)
+        v, f = m.mesh.vertices, m.mesh.faces
+        assert m.mesh.key == key
+        assert len(v) <= MAX_HULL_VERTICES
+        tm = trimesh.Trimesh(v, f, process=False)
+        assert tm.is_convex and tm.is_watertight, key
+        assert tm.volume > 0
+        assert np.allclose(tm.center_mass, 0.0, atol=1e-9), key
+        ext = np.sort(m.extents)
+        assert SMALLEST_EXTENT[0] <= ext[0] <= SMALLEST_EXTENT[1], (key, ext)
+        assert LARGEST_EXTENT[0] <= ext[2] <= LARGEST_EXTENT[1], (key, ext)
+        assert MASS_RANGE[0] <= m.mass <= MASS_RANGE[1]
+        assert all(i > 0 for i in m.inertia)
+        assert len(m.color) == 4 and all(0.0 <= c <= 1.0 for c in m.color)
+
+
+def test_models_are_deterministic_and_memoised(object_set: ObjectSet) -> None:
+    key = "random_urdfs/137"
+    a = object_set.model(key)
+    assert object_set.model(key) is a
+    b = ObjectSet().model(key)
+    assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    assert a.mass == b.mass and a.color == b.color
+
+
+def test_unknown_model_is_a_clear_error(object_set: ObjectSet) -> None:
+    with pytest.raises(KeyError, match="unknown object model"):
+        object_set.model("random_urdfs/1234")
