@@ -47,11 +47,15 @@ def main() -> None:
         vis.append(heap.visible_fraction[heap.target])
     vis = np.array(vis)
     print(f"heap generation, N={n}, {args.heaps} heaps:")
-    print(f"  median {statistics.median(gen_times):.3f} s, p90 {np.percentile(gen_times, 90):.3f} s,"
-          f" max {max(gen_times):.3f} s   (target <= 1.0 s)")
+    print(
+        f"  median {statistics.median(gen_times):.3f} s, p90 {np.percentile(gen_times, 90):.3f} s,"
+        f" max {max(gen_times):.3f} s   (target <= 1.0 s)"
+    )
     q1, med, q3 = np.percentile(vis, [25, 50, 75])
-    print(f"target visible fraction: median {med:.2f} (quartiles {q1:.2f}-{q3:.2f}),"
-          f" fully hidden {np.mean(vis == 0):.0%}   (target: median <= 0.5)")
+    print(
+        f"target visible fraction: median {med:.2f} (quartiles {q1:.2f}-{q3:.2f}),"
+        f" fully hidden {np.mean(vis == 0):.0%}   (target: median <= 0.5)"
+    )
 
     tree = load_tree(args.tree)
     planner = GraspPlanner(cache_dir=cache_dir())
@@ -77,8 +81,10 @@ def main() -> None:
         successes += r.success
         actions.append(r.n_actions)
     print(f"episodes ({Path(args.tree).stem}, N={n}, {args.episodes}, grasp cache warm):")
-    print(f"  timestep median {statistics.median(step_times) * 1000:.0f} ms, p90"
-          f" {np.percentile(step_times, 90) * 1000:.0f} ms   (target <= 150 ms)")
+    print(
+        f"  timestep median {statistics.median(step_times) * 1000:.0f} ms, p90"
+        f" {np.percentile(step_times, 90) * 1000:.0f} ms   (target <= 150 ms)"
+    )
     keys = ["physics", "rendering", "planning", "perception", "tree", "reset"]
     total = sum(t["total"] for t in totals)
     split = ", ".join(f"{k} {100 * sum(t[k] for t in totals) / total:.1f}%" for k in keys)

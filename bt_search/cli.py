@@ -144,10 +144,14 @@ def run_one(
         if out is not None:
             after = backend.observe()  # the backend is left in the episode's final state
             before = first.get("obs") or after
-            write_png(out / "before.png", draw_observation(before, caption="before: target outlined"))
+            write_png(
+                out / "before.png", draw_observation(before, caption="before: target outlined")
+            )
             images = []
             for i, (obs, step) in enumerate(frames, 1):
-                cap = f"{i}: {step.primitive} on {step.object} q={step.quality:.2f} -> {step.outcome}"
+                cap = (
+                    f"{i}: {step.primitive} on {step.object} q={step.quality:.2f} -> {step.outcome}"
+                )
                 img = draw_observation(obs, action=step.action, caption=cap)
                 write_png(out / "steps" / f"step_{i:02d}.png", img)
                 images.append(img)
@@ -167,7 +171,8 @@ def _print_result(result, out: Path | None) -> None:
     vis = result.target_visible_fraction
     print(
         f"{result.tree} on a {result.heap_size}-object heap (seed {result.seed}): "
-        f"{verdict} in {result.n_actions} action{'' if result.n_actions == 1 else 's'}" + (f" ({counts})" if counts else "")
+        f"{verdict} in {result.n_actions} action{'' if result.n_actions == 1 else 's'}"
+        + (f" ({counts})" if counts else "")
     )
     if vis is not None:
         print(f"target: object {result.target}, {100 * vis:.0f}% visible at the start")
@@ -201,8 +206,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     tree_file = TREES_DIR / "largest_first_push.yaml"
-    print(f"Largest-First + Pushing ({tree_file.relative_to(Path.cwd()) if tree_file.is_relative_to(Path.cwd()) else tree_file}) "
-          f"on a {args.heap_size}-object heap, seed {args.seed}\n")
+    shown = tree_file.relative_to(Path.cwd()) if tree_file.is_relative_to(Path.cwd()) else tree_file
+    print(
+        f"Largest-First + Pushing ({shown}) on a {args.heap_size}-object heap, seed {args.seed}\n"
+    )
     result, final_tree = run_one(
         tree_file, args.heap_size, args.seed, [], "pybullet", out, capture_tree=True
     )
@@ -235,8 +242,12 @@ def build_parser() -> argparse.ArgumentParser:
     def episode_args(q: argparse.ArgumentParser, default_out: str | None) -> None:
         q.add_argument("--heap-size", type=_heap_size, default=15, metavar="N")
         q.add_argument("--seed", type=_seed, default=0, metavar="S")
-        q.add_argument("--out", default=default_out, metavar="DIR",
-                       help="save result.json and pictures of the bin here")
+        q.add_argument(
+            "--out",
+            default=default_out,
+            metavar="DIR",
+            help="save result.json and pictures of the bin here",
+        )
 
     run = sub.add_parser("run", help="run one episode")
     run.add_argument("file", metavar="FILE")

@@ -178,6 +178,8 @@ def run_episode(
         steps=state.steps,
         timing=timing,
         target=target,
-        target_visible_fraction=(float(vis[target]) if vis is not None and target is not None else None),
+        target_visible_fraction=(
+            float(vis[target]) if vis is not None and target is not None else None
+        ),
         ticks=ticks,
     )

@@ -56,23 +56,28 @@ def draw_observation(
         for o in obs.ground_truth.objects:
             if not o.modal.any():
                 continue
-            m = cv2.resize(o.modal.astype(np.uint8), None, fx=scale, fy=scale,
-                           interpolation=cv2.INTER_NEAREST)
+            m = cv2.resize(
+                o.modal.astype(np.uint8), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST
+            )
             contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             is_target = o.id == target_id
             colour = TARGET_BGR if is_target else (235, 235, 235)
             cv2.drawContours(img, contours, -1, colour, 3 if is_target else 1, cv2.LINE_AA)
             if is_target:
-                a = cv2.resize(o.amodal.astype(np.uint8), None, fx=scale, fy=scale,
-                               interpolation=cv2.INTER_NEAREST)
+                a = cv2.resize(
+                    o.amodal.astype(np.uint8),
+                    None,
+                    fx=scale,
+                    fy=scale,
+                    interpolation=cv2.INTER_NEAREST,
+                )
                 hidden, _ = cv2.findContours(a, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
                 _dashed(img, hidden, TARGET_BGR)
     if action is not None:
         draw_action(img, obs, action, scale)
     if caption:
         cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
-        cv2.putText(img, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, TEXT_BGR, 1,
-                    cv2.LINE_AA)
+        cv2.putText(img, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, TEXT_BGR, 1, cv2.LINE_AA)
     return img
 
 

@@ -19,20 +19,20 @@ from pathlib import Path
 
 import numpy as np
 
+from bt_search.state import SearchError
 from primitives.geometry import deproject_depth
 from primitives.grasp_database import GraspDatabase
 from primitives.grasp_parallel_jaw import ParallelJawSpec, plan_parallel_jaw
 from primitives.grasp_suction import SuctionSpec, plan_suction
 from primitives.heightmap import Heightmap, heightmap_from_depth
 from primitives.push import PushSpec, plan_push
-from bt_search.state import SearchError
 from primitives.types import Action, ObjectMask, Observation, Push
 
 GRASP_POLICIES = ("suction", "parallel_jaw")
 PLANNERS = ("auto", "mesh", "image")
 
 
-class PlannerUnavailable(SearchError):
+class PlannerUnavailableError(SearchError):
     """A planner was asked for that this observation or build cannot provide."""
 
 
@@ -103,13 +103,15 @@ class GraspPlanner:
         if key in self._grasps:
             return self._grasps[key]
         if method == "image":
-            raise PlannerUnavailable(
+            raise PlannerUnavailableError(
                 "planner 'image' (GQ-CNN on depth) needs the learned grasp networks, which are "
                 "not part of this build; use planner: mesh on a simulated backend"
             )
         gt = obs.ground_truth
         if gt is None:
-            raise PlannerUnavailable("planner 'mesh' needs ground-truth poses (a simulated bin)")
+            raise PlannerUnavailableError(
+                "planner 'mesh' needs ground-truth poses (a simulated bin)"
+            )
         hm = self.heightmap(obs)
         t0 = time.perf_counter()
         o = gt.by_id(object_id)

@@ -235,8 +235,14 @@ def plan_parallel_jaw(
     object_id: int,
     spec: ParallelJawSpec = ParallelJawSpec(),
     max_axis_tilt: float = math.radians(20.0),
+    margin: float = 0.003,
 ) -> tuple[ParallelJawGrasp | None, str]:
     """The best grasp of ``grasps`` that a vertically descending gripper can reach now.
+
+    ``margin`` (m) is the clearance every collision check keeps, so that a grasp the
+    planner accepts is not a millimetre-deep collision when executed with noise. The
+    fingertips stop ``margin`` above the bin floor (a gripper cannot go through it), which
+    is what lets thin objects lying flat be grasped.
 
     ``T_world_object`` (4,4) is the object's pose; ``heightmap`` the heap's top surface.
     Grasps whose axis tilts more than ``max_axis_tilt`` (rad) from horizontal are skipped.
@@ -271,10 +277,11 @@ def plan_parallel_jaw(
     sep = (opening / 2 + spec.finger_thickness / 2)[:, None] * A
     fingers = np.concatenate([C - sep, C + sep])  # (2m,3)
     tips_z = fingers[:, 2] + np.tile(approach[:, 2], 2) * spec.tip_depth
-    half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2])
+    tips_z = np.maximum(tips_z, heightmap.floor_z + margin)
+    half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2]) + margin
     finger_top = heightmap.max_in_boxes(fingers[:, :2], half_finger, np.tile(yaw, 2))
     m = len(idx)
-    finger_ok = (finger_top < tips_z).reshape(2, m).all(axis=0)
+    finger_ok = (finger_top + margin < tips_z).reshape(2, m).all(axis=0)
     palm_z = C[:, 2] + approach[:, 2] * (spec.tip_depth - spec.finger_length)
     gap_half = np.stack(
         [np.maximum(opening / 2 * np.cos(tilt[idx]), 1e-4), np.full(m, spec.finger_width / 2)],

@@ -10,6 +10,7 @@ Dex-Net 3.0's compliant seal).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -259,8 +260,12 @@ def plan_suction(
     max_tilt: float = math.radians(45.0),
     seed: int = 0,
     tool_offset: float = 0.005,
+    margin: float = 0.003,
 ) -> tuple[SuctionGrasp | None, str]:
     """The best suction grasp of ``grasps`` reachable now (the paper's suction policy).
+
+    ``margin`` (m) widens the tool for the collision check, so that an accepted grasp
+    still clears its neighbours when executed with noise.
 
     Grasps whose approach (``-normal`` in the world) tilts more than ``max_tilt`` (rad)
     from straight down are skipped. The tool is a cylinder of ``tool_radius`` along the
@@ -283,7 +288,8 @@ def plan_suction(
         return None, f"all {M} suction grasps approach more than {deg:.0f}° from vertical"
     idx = np.flatnonzero(up)
     P, N = P[idx], N[idx]
-    free = _tool_clear(P, N, heightmap, spec, tool_offset)
+    check_spec = dataclasses.replace(spec, tool_radius=spec.tool_radius + margin)
+    free = _tool_clear(P, N, heightmap, check_spec, tool_offset)
     if not free.any():
         msg = (
             f"all {n_up} suction grasps within {deg:.0f}° of vertical are blocked by the "

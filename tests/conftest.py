@@ -10,8 +10,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 TREES = ROOT / "trees"
-PAPER_TREES = ["random", "preempted_random", "preempted_random_push", "largest_first",
-               "largest_first_push"]
+PAPER_TREES = [
+    "random",
+    "preempted_random",
+    "preempted_random_push",
+    "largest_first",
+    "largest_first_push",
+]
 
 
 @pytest.fixture(scope="session")

@@ -33,7 +33,9 @@ def test_validate_paper_trees():
 
 def test_validate_reports_file_line_col(tmp_path):
     bad = tmp_path / "bad.yaml"
-    bad.write_text("name: bad\nroot:\n  sequence:\n    - observe\n    - rank_object: {order: largest_first}\n")
+    bad.write_text(
+        "name: bad\nroot:\n  sequence:\n    - observe\n    - rank_object: {order: largest_first}\n"
+    )
     p = cli("validate", str(bad))
     assert_one_line_error(p, f"{bad}:5:7: error:", "rank_objects")
 
@@ -41,8 +43,17 @@ def test_validate_reports_file_line_col(tmp_path):
 def test_leaves_lists_every_leaf_and_argument():
     p = cli("leaves")
     assert p.returncode == 0
-    for word in ["plan_grasp", "target_threshold", "rank_objects", "largest_first",
-                 "within_step_limit", "per_object", "push_streak_below", "sequence", "retry"]:
+    for word in [
+        "plan_grasp",
+        "target_threshold",
+        "rank_objects",
+        "largest_first",
+        "within_step_limit",
+        "per_object",
+        "push_streak_below",
+        "sequence",
+        "retry",
+    ]:
         assert word in p.stdout
 
 
@@ -77,8 +88,16 @@ def test_missing_tree_file(tmp_path):
 
 def test_run_out_writes_result_and_pictures(tmp_path):
     out = tmp_path / "run"
-    p = cli("run", str(TREES / "largest_first_push.yaml"), "--heap-size", "5", "--seed", "3",
-            "--out", str(out))
+    p = cli(
+        "run",
+        str(TREES / "largest_first_push.yaml"),
+        "--heap-size",
+        "5",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    )
     assert p.returncode == 0, p.stderr
     result = json.loads((out / "result.json").read_text())
     assert result["tree"] == "largest_first_push"

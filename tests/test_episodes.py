@@ -60,7 +60,10 @@ def test_step_limit_is_a_named_failure(backend, planner):
 def _run_json(*args: str) -> dict:
     out = subprocess.run(
         [sys.executable, "-m", "bt_search.cli", "run", *args, "--json"],
-        cwd=ROOT, capture_output=True, text=True, check=True,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     return json.loads(out.stdout)
 

@@ -35,8 +35,17 @@ def test_every_standard_leaf_is_registered():
 
     names = set(registry())
     assert {
-        "observe", "segment", "recognize_target", "rank_objects", "plan_grasp", "plan_push",
-        "execute", "target_extracted", "target_visible", "target_in_bin", "within_step_limit",
+        "observe",
+        "segment",
+        "recognize_target",
+        "rank_objects",
+        "plan_grasp",
+        "plan_push",
+        "execute",
+        "target_extracted",
+        "target_visible",
+        "target_in_bin",
+        "within_step_limit",
         "push_streak_below",
     } <= names
 
@@ -63,8 +72,12 @@ def test_push_streak_below(episode_state):
 
 @pytest.mark.parametrize(
     ("extracted", "in_bin", "want_extracted", "want_in_bin"),
-    [(False, True, S.FAILURE, S.SUCCESS), (True, False, S.SUCCESS, S.SUCCESS),
-     (False, False, S.FAILURE, S.FAILURE), (False, None, S.FAILURE, S.SUCCESS)],
+    [
+        (False, True, S.FAILURE, S.SUCCESS),
+        (True, False, S.SUCCESS, S.SUCCESS),
+        (False, False, S.FAILURE, S.FAILURE),
+        (False, None, S.FAILURE, S.SUCCESS),
+    ],
 )
 def test_target_conditions(episode_state, extracted, in_bin, want_extracted, want_in_bin):
     world = FixedStatus(extracted, in_bin)
@@ -105,8 +118,12 @@ def test_perception_and_ranking_on_a_real_heap(backend, planner, episode_state):
 def test_plan_grasp_thresholds_and_execute(backend, planner, episode_state):
     heap = backend.generate_heap(5, seed=11)
     backend.reset(heap)
-    for name, args in [("observe", {}), ("segment", {}), ("recognize_target", {}),
-                       ("rank_objects", {})]:
+    for name, args in [
+        ("observe", {}),
+        ("segment", {}),
+        ("recognize_target", {}),
+        ("rank_objects", {}),
+    ]:
         assert tick(make(name, backend, planner, **args)) == S.SUCCESS
     # an impossible threshold: nothing qualifies -> FAILURE naming the best quality seen
     strict = make("plan_grasp", backend, planner, threshold=1.01)

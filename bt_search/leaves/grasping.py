@@ -20,13 +20,24 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
     """
 
     ARGS = (
-        Arg("policies", list[str], list(GRASP_POLICIES), "grasp policies to ask, in order",
-            choices=GRASP_POLICIES),
+        Arg(
+            "policies",
+            list[str],
+            list(GRASP_POLICIES),
+            "grasp policies to ask, in order",
+            choices=GRASP_POLICIES,
+        ),
         Arg("threshold", float, 0.15, "t(o) for objects other than the target", minimum=0.0),
-        Arg("target_threshold", float, None, "t(o) for the target (default: threshold)",
-            minimum=0.0),
-        Arg("planner", str, "auto", "mesh: precomputed grasps (sim); image: GQ-CNN (robot)",
-            choices=PLANNERS),
+        Arg(
+            "target_threshold", float, None, "t(o) for the target (default: threshold)", minimum=0.0
+        ),
+        Arg(
+            "planner",
+            str,
+            "auto",
+            "mesh: precomputed grasps (sim); image: GQ-CNN (robot)",
+            choices=PLANNERS,
+        ),
     )
     READS = ("observation", "priority", "target_id")
     WRITES = ("action",)
@@ -48,8 +59,9 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
             t = t_target if object_id == target else t_other
             if grasp.quality >= t:
                 self.bb.action = grasp
+                q = grasp.quality
                 self.feedback_message = (
-                    f"{grasp.primitive} on object {object_id} quality {grasp.quality:.2f} >= {t:.2f}"
+                    f"{grasp.primitive} on object {object_id} quality {q:.2f} >= {t:.2f}"
                 )
                 return Status.SUCCESS
             if best_seen is None or grasp.quality > best_seen[0]:

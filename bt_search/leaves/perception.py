@@ -58,7 +58,13 @@ class Segment(Leaf, leaf_name="segment"):
 
     ARGS = (
         Arg("method", str, "auto", "where masks come from", choices=SEGMENT_METHODS),
-        Arg("min_area", int, 30, "smallest visible area (pixels) that counts as an object", minimum=1),
+        Arg(
+            "min_area",
+            int,
+            30,
+            "smallest visible area (pixels) that counts as an object",
+            minimum=1,
+        ),
     )
     READS = ("episode", "observation")
     WRITES = ("masks",)

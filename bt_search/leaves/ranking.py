@@ -23,7 +23,9 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
     """
 
     ARGS = (
-        Arg("order", str, "largest_first", "how the non-target objects are ordered", choices=ORDERS),
+        Arg(
+            "order", str, "largest_first", "how the non-target objects are ordered", choices=ORDERS
+        ),
         Arg("target_first", bool, True, "put the recognised target first"),
     )
     READS = ("episode", "observation", "masks", "target_id")
