@@ -44,7 +44,7 @@ class ParallelJawSpec:
     finger_width: float = 0.02
     finger_length: float = 0.045
     tip_depth: float = 0.01
-    clearance: float = 0.01
+    clearance: float = 0.02
     mu: float = 0.5
     grip_force: float = 20.0
 
@@ -241,8 +241,9 @@ def plan_parallel_jaw(
 
     ``margin`` (m) is the clearance every collision check keeps, so that a grasp the
     planner accepts is not a millimetre-deep collision when executed with noise. The
-    fingertips stop ``margin`` above the bin floor (a gripper cannot go through it), which
-    is what lets thin objects lying flat be grasped.
+    fingertips stop above the bin floor (a gripper cannot go through it), which
+    is what lets thin objects lying flat be grasped: they stop ``2 * margin`` above it, so
+    that the floor itself still clears the ``margin`` of the finger check.
 
     ``T_world_object`` (4,4) is the object's pose; ``heightmap`` the heap's top surface.
     Grasps whose axis tilts more than ``max_axis_tilt`` (rad) from horizontal are skipped.
@@ -277,7 +278,7 @@ def plan_parallel_jaw(
     sep = (opening / 2 + spec.finger_thickness / 2)[:, None] * A
     fingers = np.concatenate([C - sep, C + sep])  # (2m,3)
     tips_z = fingers[:, 2] + np.tile(approach[:, 2], 2) * spec.tip_depth
-    tips_z = np.maximum(tips_z, heightmap.floor_z + margin)
+    tips_z = np.maximum(tips_z, heightmap.floor_z + 2 * margin)
     half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2]) + margin
     finger_top = heightmap.max_in_boxes(fingers[:, :2], half_finger, np.tile(yaw, 2))
     m = len(idx)

@@ -255,7 +255,9 @@ def test_plan_parallel_jaw_collisions(box_grasps: ParallelJawGraspSet) -> None:
     assert g is not None and reason == ""
     assert g.object_id == 7 and g.quality > 0.8
     assert abs(g.axis[1]) > 0.9  # closes across the 3 cm faces (y)
-    assert g.width == pytest.approx(0.04, abs=0.004)  # object width + clearance
+    spec = ParallelJawSpec()
+    opening = min(spec.max_width, 0.03 + spec.clearance)  # object width + clearance
+    assert g.width == pytest.approx(opening, abs=0.004)
     assert g.center[2] == pytest.approx(0.015, abs=0.008)
     assert g.approach == pytest.approx((0.0, 0.0, -1.0), abs=0.35)
     # a tall neighbour alongside (where one finger must go) blocks every grasp

@@ -431,8 +431,9 @@ def parallel_jaw(
         probe.place(tool_poses(c))
         floor = probe.depth_against(world.floor_body)
         if cfg.penetration_tolerance < floor <= cfg.floor_stop_max and app[2] < -0.7:
+            # the gripper rides up by less than tip_depth: the pads still span the grasp
+            # line, so the contacts stay where the grasp was planned (``g`` is not moved)
             c = c - app * (floor / -app[2] + 0.0005)
-            g = dataclasses.replace(g, center=_v(c))
             note = f"; fingertips stopped on the bin floor {floor * 1000:.1f} mm higher"
         n = max(cfg.descent_samples, 1)
         for k in range(n):
