@@ -62,13 +62,16 @@ class BinGeometry:
         return (cx - hx, cx + hx, cy - hy, cy + hy)
 
     def contains(self, p: object, margin: float = 0.0) -> bool:
-        """Whether world point ``p`` is inside the bin's inner volume (xy), above its floor."""
+        """Whether world point ``p`` is inside the bin's inner volume (xy), above its floor.
+
+        A centre below the floor's top is an object that sank through it: not in the bin.
+        """
         x, y, z = np.asarray(p, dtype=float).reshape(3)
         xmin, xmax, ymin, ymax = self.bounds
         return (
             xmin - margin <= x <= xmax + margin
             and ymin - margin <= y <= ymax + margin
-            and z >= self.floor_z - 0.05
+            and z >= self.floor_z - margin
         )
 
 

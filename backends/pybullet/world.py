@@ -104,7 +104,9 @@ class World:
         # quads around the bin, the floor a quad, the walls boxes.
         g = z0 - t
         self._static_box((1.5, 1.5, 0.01), (cx, cy, g - 0.01))
-        self.floor_body = self._static_box((hx + t, hy + t, t / 2), (cx, cy, z0 - t / 2))
+        # the floor's collision box reaches 4 cm down into the ground slab, so that objects
+        # pressed by a heap cannot tunnel through a thin floor
+        self.floor_body = self._static_box((hx + t, hy + t, 0.02), (cx, cy, z0 - 0.02))
         self._static_box((t / 2, hy + t, h / 2), (cx + hx + t / 2, cy, z0 + h / 2), BIN_COLOR)
         self._static_box((t / 2, hy + t, h / 2), (cx - hx - t / 2, cy, z0 + h / 2), BIN_COLOR)
         self._static_box((hx, t / 2, h / 2), (cx, cy + hy + t / 2, z0 + h / 2), BIN_COLOR)
