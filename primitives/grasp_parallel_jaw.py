@@ -277,12 +277,19 @@ def plan_parallel_jaw(
     yaw = np.arctan2(A[:, 1], A[:, 0])
     sep = (opening / 2 + spec.finger_thickness / 2)[:, None] * A
     fingers = np.concatenate([C - sep, C + sep])  # (2m,3)
-    tips_z = fingers[:, 2] + np.tile(approach[:, 2], 2) * spec.tip_depth
-    tips_z = np.maximum(tips_z, heightmap.floor_z + 2 * margin)
+    app2 = np.tile(approach, (2, 1))
+    tips = fingers + app2 * spec.tip_depth  # (2m,3) fingertip centres
+    # the gripper descends vertically and stops on the floor: raise tips that would reach it
+    tips[:, 2] = np.maximum(tips[:, 2], heightmap.floor_z + 2 * margin)
     half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2]) + margin
-    finger_top = heightmap.max_in_boxes(fingers[:, :2], half_finger, np.tile(yaw, 2))
     m = len(idx)
-    finger_ok = (finger_top + margin < tips_z).reshape(2, m).all(axis=0)
+    # a rigid finger descending vertically hits the top surface iff some point of it ends
+    # below the heightmap there: check sections from the tip up the (possibly tilted) finger
+    finger_ok = np.ones(m, dtype=bool)
+    for frac in (0.0, 0.33, 0.67, 1.0):
+        pts = tips - app2 * (frac * spec.finger_length)
+        top = heightmap.max_in_boxes(pts[:, :2], half_finger, np.tile(yaw, 2))
+        finger_ok &= (top + margin < pts[:, 2]).reshape(2, m).all(axis=0)
     palm_z = C[:, 2] + approach[:, 2] * (spec.tip_depth - spec.finger_length)
     gap_half = np.stack(
         [np.maximum(opening / 2 * np.cos(tilt[idx]), 1e-4), np.full(m, spec.finger_width / 2)],
