@@ -12,15 +12,11 @@ import os
 import sys
 from pathlib import Path
 
-from bt_search.errors import TreeError
+from bt_search.errors import TreeError, UsageError
 from bt_search.state import SearchError
 
 TREES_DIR = Path(__file__).resolve().parent.parent / "trees"
 EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """An impossible request: reported as ``bt-search: error: ...`` with status 2."""
 
 
 def cache_dir() -> Path:
@@ -260,6 +256,14 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="Largest-First + Pushing on a 15-object heap, with pictures")
     episode_args(d, "runs/demo")
     d.set_defaults(func=cmd_demo)
+
+    from bt_search.cli_heaps import add_heaps_commands
+
+    add_heaps_commands(sub)
+
+    from bt_search.cli_bench import add_bench_commands
+
+    add_bench_commands(sub)
     return p
 
 

@@ -84,3 +84,12 @@ def did_you_mean(word: object, choices: Iterable[str]) -> str:
         # Case slips ("Sequence") are worth a suggestion even when difflib's ratio is low.
         close = [c for c in options if c.lower() == word.lower()][:1]
     return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+class UsageError(Exception):
+    """An impossible request on the command line (a heap size the bin cannot hold, an
+    unknown backend, a corrupt dataset): ``bt-search: error: ...`` with status 2.
+
+    It lives here rather than in ``bt_search.cli`` so that ``python -m bt_search.cli``
+    (where the CLI module is ``__main__``) catches the same class its commands raise.
+    """

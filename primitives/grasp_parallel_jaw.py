@@ -236,6 +236,7 @@ def plan_parallel_jaw(
     spec: ParallelJawSpec = ParallelJawSpec(),
     max_axis_tilt: float = math.radians(20.0),
     margin: float = 0.003,
+    max_floor_raise: float = 0.008,
 ) -> tuple[ParallelJawGrasp | None, str]:
     """The best grasp of ``grasps`` that a vertically descending gripper can reach now.
 
@@ -279,13 +280,16 @@ def plan_parallel_jaw(
     fingers = np.concatenate([C - sep, C + sep])  # (2m,3)
     app2 = np.tile(approach, (2, 1))
     tips = fingers + app2 * spec.tip_depth  # (2m,3) fingertip centres
-    # the gripper descends vertically and stops on the floor: raise tips that would reach it
-    tips[:, 2] = np.maximum(tips[:, 2], heightmap.floor_z + 2 * margin)
+    # the gripper descends vertically and stops on the floor: raise tips that would reach
+    # it, by at most max_floor_raise (further, the fingers would leave the grasp line)
+    floor_tip = heightmap.floor_z + 2 * margin
+    raise_ok = (floor_tip - tips[:, 2] <= max_floor_raise).reshape(2, -1).all(axis=0)
+    tips[:, 2] = np.maximum(tips[:, 2], floor_tip)
     half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2]) + margin
     m = len(idx)
     # a rigid finger descending vertically hits the top surface iff some point of it ends
     # below the heightmap there: check sections from the tip up the (possibly tilted) finger
-    finger_ok = np.ones(m, dtype=bool)
+    finger_ok = raise_ok.copy()
     for frac in (0.0, 0.33, 0.67, 1.0):
         pts = tips - app2 * (frac * spec.finger_length)
         top = heightmap.max_in_boxes(pts[:, :2], half_finger, np.tile(yaw, 2))
