@@ -261,7 +261,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_heaps_commands(sub)
 
-
     return p
 
 
