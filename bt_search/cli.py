@@ -261,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_heaps_commands(sub)
 
+    from bt_search.cli_bench import add_bench_commands
+
+    add_bench_commands(sub)
     return p
 
 

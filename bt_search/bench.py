@@ -1,0 +1,387 @@
+"""The benchmark: every tree on every heap, in parallel, resumable, with a report at the end.
+
+Work items are ``(tree file, heap source, index)``. A heap source is a dataset file
+(``bt_search.datasets.load_heaps``) or a generated set ``(size, count)`` whose heap ``i``
+comes from ``backend.generate_heap(size, heap_seed(seed, i))``. Each worker process owns
+one backend and one grasp planner and loads each tree once; an episode runs with the
+heap's own seed, so a result depends only on (tree, overrides, heap), never on which
+worker ran it or in what order.
+
+The parent appends one JSON line per finished episode to ``OUT/results.jsonl`` (flushed
+and fsynced), so a killed run loses only the episodes in flight; running the same command
+again skips every key already there. An episode that raises is written as an error line
+(``"error": ...``), retried by the next run, and listed in the report; it never stops
+the run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+RESULTS = "results.jsonl"
+BACKEND = "pybullet"
+
+
+@dataclass(frozen=True)
+class HeapSource:
+    """Where a bench's heaps come from: a dataset file, or ``count`` generated heaps of ``size``."""
+
+    key: str  # the "heap_file" value of every result from this source
+    count: int
+    path: str | None = None
+    size: int | None = None
+    seed: int = 0
+
+    @staticmethod
+    def generated(size: int, count: int, seed: int) -> HeapSource:
+        return HeapSource(f"generated:{size}:{count}:{seed}", count, size=size, seed=seed)
+
+
+def _heap_seed(dataset_seed: int, index: int) -> int:
+    from bt_search.datasets import heap_seed
+
+    return heap_seed(dataset_seed, index)
+
+
+def resolve_sources(heap_sources: Iterable[Any], seed: int) -> list[HeapSource]:
+    """Dataset files (str/Path) and ``(size, count)`` pairs as :class:`HeapSource` objects.
+
+    Dataset files are read here (``DatasetError`` propagates) to learn how many heaps
+    they hold; generated sizes are checked against the backend's bin (UsageError).
+    """
+    from bt_search.errors import UsageError
+
+    out: list[HeapSource] = []
+    sizes: list[int] = []
+    for src in heap_sources:
+        if isinstance(src, HeapSource):
+            out.append(src)
+        elif isinstance(src, str | Path):
+            from bt_search.datasets import load_heaps
+
+            dataset = load_heaps(src)
+            out.append(HeapSource(str(src), len(dataset.heaps), path=str(src)))
+        else:
+            size, count = src
+            if count < 1:
+                raise UsageError(f"--count must be at least 1, got {count}")
+            sizes.append(int(size))
+            out.append(HeapSource.generated(int(size), int(count), seed))
+    if sizes:
+        from backends.pybullet.backend import DEFAULT_BIN
+        from backends.pybullet.heaps import max_heap_size
+
+        limit = max_heap_size(DEFAULT_BIN.inner_size)
+        for n in sizes:
+            if n < 1:
+                raise UsageError(f"heap size must be at least 1, got {n}")
+            if n > limit:
+                raise UsageError(f"heap size {n} is larger than the bin holds (max {limit})")
+    if not out:
+        raise UsageError("no heaps: give --heaps FILE... or --heap-size N... --count K")
+    return out
+
+
+def work_items(trees: Sequence[str], sources: Sequence[HeapSource]) -> list[dict]:
+    """Every (tree, heap) pair as a picklable work item, in a fixed order."""
+    items = []
+    for tree in trees:
+        for src in sources:
+            for i in range(src.count):
+                items.append(
+                    {
+                        "tree_file": tree,
+                        "heap_file": src.key,
+                        "index": i,
+                        "path": src.path,
+                        "size": src.size,
+                        "seed": src.seed,
+                    }
+                )
+    return items
+
+
+def item_key(record: dict) -> tuple[str, str, int]:
+    """The resume key of a work item or a result line."""
+    return (record["tree_file"], record["heap_file"], int(record["index"]))
+
+
+# -- results.jsonl --------------------------------------------------------------------------
+def read_results(path: Path, repair: bool = False) -> list[dict]:
+    """Every complete JSON line of ``path`` (results and error lines), in file order.
+
+    A truncated or unreadable line (a crash mid-write) is skipped; with ``repair`` the file
+    is rewritten atomically without it, so later appends start on a clean line.
+    """
+    if not path.exists():
+        return []
+    raw = path.read_bytes()
+    lines, bad = [], False
+    for chunk in raw.split(b"\n"):
+        if not chunk.strip():
+            continue
+        try:
+            rec = json.loads(chunk)
+            if not isinstance(rec, dict) or "tree_file" not in rec:
+                raise ValueError
+            lines.append(rec)
+        except ValueError:
+            bad = True
+    if raw and not raw.endswith(b"\n"):
+        bad = True
+    if repair and bad:
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "w") as fh:
+            for rec in lines:
+                fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    return lines
+
+
+def split_results(lines: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(results, errors): one result per key (the first); errors only for keys without one."""
+    results: dict[tuple, dict] = {}
+    errors: dict[tuple, dict] = {}
+    for rec in lines:
+        k = item_key(rec)
+        if "error" in rec:
+            errors[k] = rec
+        else:
+            results.setdefault(k, rec)
+    return list(results.values()), [e for k, e in errors.items() if k not in results]
+
+
+# -- worker side ----------------------------------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(overrides: list[str]) -> None:
+    """Per process: one backend, one grasp planner, trees and datasets loaded on first use."""
+    import logging
+    import warnings
+
+    from backends import get_backend
+    from bt_search.cli import cache_dir
+    from bt_search.planning import GraspPlanner
+
+    warnings.simplefilter("ignore")
+    logging.disable(logging.WARNING)
+    ident = mp.current_process()._identity
+    _WORKER.update(
+        backend=get_backend(BACKEND),
+        planner=GraspPlanner(cache_dir=cache_dir()),
+        overrides=list(overrides),
+        trees={},
+        datasets={},
+        worker=ident[0] if ident else os.getpid(),
+    )
+
+
+def _heap_for(item: dict):
+    if item["path"] is not None:
+        datasets = _WORKER["datasets"]
+        if item["path"] not in datasets:
+            from bt_search.datasets import load_heaps
+
+            datasets[item["path"]] = load_heaps(item["path"]).heaps
+        return datasets[item["path"]][item["index"]]
+    return _WORKER["backend"].generate_heap(item["size"], _heap_seed(item["seed"], item["index"]))
+
+
+def run_item(item: dict) -> dict:
+    """Run one work item in this worker; an exception becomes an error record."""
+    from bt_search.episode import run_episode
+    from bt_search.loader import load_tree, parse_overrides
+
+    t0 = time.perf_counter()
+    keys = {k: item[k] for k in ("tree_file", "heap_file", "index")}
+    try:
+        trees = _WORKER["trees"]
+        if item["tree_file"] not in trees:
+            trees[item["tree_file"]] = load_tree(
+                item["tree_file"], parse_overrides(_WORKER["overrides"])
+            )
+        heap = _heap_for(item)
+        result = run_episode(
+            trees[item["tree_file"]],
+            _WORKER["backend"],
+            heap,
+            heap.seed,
+            planner=_WORKER["planner"],
+        )
+        record = {**result.to_json(), **keys}
+    except Exception as e:  # noqa: BLE001 - recorded, reported at the end
+        record = {
+            **keys,
+            "error": f"{type(e).__name__}: {e}",
+            "traceback": traceback.format_exc(limit=8),
+        }
+    record["worker"] = _WORKER.get("worker")
+    record["wall_s"] = round(time.perf_counter() - t0, 4)
+    return record
+
+
+def _ray_task(item: dict, overrides: list[str]) -> dict:
+    if not _WORKER:
+        _init_worker(overrides)
+    return run_item(item)
+
+
+# -- parent side ----------------------------------------------------------------------------
+# one process per core: keep numeric libraries in each worker to one thread
+_ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+
+
+@contextlib.contextmanager
+def _worker_env() -> Iterator[None]:
+    saved = {k: os.environ.get(k) for k in _ONE_THREAD}
+    os.environ.update({k: os.environ.get(k) or v for k, v in _ONE_THREAD.items()})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _pool_results(todo: list[dict], workers: int, overrides: list[str]) -> Iterator[dict]:
+    ctx = mp.get_context("spawn")  # children read os.environ at start (forkserver may not)
+    with (
+        _worker_env(),
+        ProcessPoolExecutor(
+            max_workers=min(workers, len(todo)),
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(overrides,),
+        ) as pool,
+    ):
+        pending = {pool.submit(run_item, item): item for item in todo}
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    item = pending.pop(fut)
+                    try:
+                        yield fut.result()
+                    except Exception as e:  # a worker died (segfault, OOM): record, go on
+                        yield {
+                            **{k: item[k] for k in ("tree_file", "heap_file", "index")},
+                            "error": f"worker failed: {type(e).__name__}: {e}",
+                        }
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _ray_results(todo: list[dict], address: str, overrides: list[str]) -> Iterator[dict]:
+    from bt_search.errors import UsageError
+
+    try:
+        import ray
+    except ImportError:
+        raise UsageError("--ray needs the 'ray' package: pip install ray") from None
+    ray.init(address=address, ignore_reinit_error=True)
+    task = ray.remote(_ray_task)
+    pending = [task.remote(item, overrides) for item in todo]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def run_bench(
+    trees: list[Path],
+    heap_sources: Sequence[Any],
+    out_dir: Path,
+    workers: int | None = None,
+    overrides: list[str] | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    ray_address: str | None = None,
+) -> Path:
+    """Run every tree on every heap into ``out_dir`` (results, report); returns ``out_dir``.
+
+    ``heap_sources``: dataset files and/or ``(size, count)`` pairs (generated with
+    ``heap_seed(seed, i)``). ``workers`` defaults to ``os.cpu_count()``. Already finished
+    keys in ``out_dir/results.jsonl`` are skipped. Every tree is loaded here first, so a
+    broken tree is a TreeError before any work starts.
+    """
+    from tqdm import tqdm
+
+    from bt_search.errors import UsageError
+    from bt_search.loader import load_tree, parse_overrides
+    from bt_search.report import write_report
+
+    overrides = list(overrides or [])
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    if not trees:
+        raise UsageError("no tree files given")
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
+    if ray_address:
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise UsageError("--ray needs the 'ray' package: pip install ray")
+    parsed = parse_overrides(overrides)
+    for tree in trees:
+        load_tree(tree, parsed)
+    sources = resolve_sources(heap_sources, seed)
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results_path = out_dir / RESULTS
+    done = {item_key(r) for r in read_results(results_path, repair=True) if "error" not in r}
+    items = work_items([str(t) for t in trees], sources)
+    todo = [it for it in items if item_key(it) not in done]
+
+    t0 = time.perf_counter()
+    new_errors = 0
+    if todo:
+        stream = (
+            _ray_results(todo, ray_address, overrides)
+            if ray_address
+            else _pool_results(todo, workers, overrides)
+        )
+        bar = tqdm(
+            total=len(items),
+            initial=len(items) - len(todo),
+            unit="ep",
+            file=sys.stderr,
+            disable=not progress,
+            dynamic_ncols=True,
+        )
+        with open(results_path, "a") as fh, bar:
+            for rec in stream:
+                fh.write(json.dumps(rec) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+                if "error" in rec:
+                    new_errors += 1
+                    bar.set_postfix(errors=new_errors)
+                bar.update(1)
+    wall_s = time.perf_counter() - t0
+
+    results, errors = split_results(read_results(results_path))
+    write_report(out_dir, results + errors, wall_s, workers)
+    if errors and progress:
+        print(f"{len(errors)} episode(s) raised; see {out_dir}/summary.md:", file=sys.stderr)
+        for e in errors[:10]:
+            print(
+                f"  {e['tree_file']} {e['heap_file']} #{e['index']}: {e['error']}", file=sys.stderr
+            )
+    return out_dir

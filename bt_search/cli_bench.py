@@ -1,0 +1,102 @@
+"""``bt-search bench``: every tree on every heap, in parallel, with a report.
+
+bt-search bench TREE... (--heaps FILE... | --heap-size N... --count K) [--seed S]
+                [--workers W] [--ray ADDRESS] [--set K=V ...] --out DIR
+bt-search bench --report DIR      # rebuild the report from DIR/results.jsonl alone
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def _int(what: str):
+    def parse(text: str) -> int:
+        try:
+            return int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+
+    return parse
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Run a benchmark (or rebuild a report with ``--report DIR``)."""
+    from bt_search.bench import run_bench
+    from bt_search.errors import UsageError
+    from bt_search.report import rebuild_report
+
+    if args.report:
+        if args.trees or args.heaps or args.heap_size or args.out:
+            raise UsageError("--report DIR takes no trees, heaps or --out")
+        md = rebuild_report(Path(args.report))
+        print(f"wrote {md}")
+        return 0
+    if not args.trees:
+        raise UsageError("no tree files given (bt-search bench TREE... --out DIR)")
+    if args.out is None:
+        raise UsageError("--out DIR is required")
+    if args.heaps and args.heap_size:
+        raise UsageError("give either --heaps FILE... or --heap-size N..., not both")
+    if not args.heaps and not args.heap_size:
+        raise UsageError("no heaps: give --heaps FILE... or --heap-size N... --count K")
+    if args.heap_size and args.count is None:
+        raise UsageError("--heap-size needs --count K")
+    if args.heaps and args.count is not None:
+        raise UsageError("--count goes with --heap-size, not --heaps")
+    if args.count is not None and args.count < 1:
+        raise UsageError(f"--count must be at least 1, got {args.count}")
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
+    sources = list(args.heaps) if args.heaps else [(n, args.count) for n in args.heap_size]
+    try:
+        from bt_search.datasets import DatasetError
+    except ImportError:  # pragma: no cover - datasets module missing
+        DatasetError = OSError  # noqa: N806
+    try:
+        out = run_bench(
+            [Path(t) for t in args.trees],
+            sources,
+            Path(args.out),
+            workers,
+            args.set or [],
+            args.seed,
+            progress=True,
+            ray_address=args.ray,
+        )
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    print((out / "summary.md").read_text(), end="")
+    print(f"wrote {out}/results.jsonl, summary.json, summary.md, *.png")
+    return 0
+
+
+def add_bench_commands(sub: argparse._SubParsersAction) -> None:
+    """Add ``bench`` to the ``bt-search`` subcommands."""
+    from bt_search.cli import _seed
+
+    b = sub.add_parser(
+        "bench",
+        help="run every tree on every heap (parallel, resumable) and write a report",
+        description="Run every TREE on every heap; results.jsonl, summary.md/json and figures "
+        "go to --out DIR. Rerunning the same command resumes. --report DIR rebuilds the "
+        "report from DIR/results.jsonl.",
+    )
+    b.add_argument("trees", nargs="*", metavar="TREE")
+    b.add_argument("--heaps", nargs="+", metavar="FILE", help="heap dataset files")
+    b.add_argument(
+        "--heap-size", nargs="+", type=_int("heap size"), metavar="N", help="generate heaps"
+    )
+    b.add_argument("--count", type=_int("--count"), metavar="K", help="heaps per --heap-size")
+    b.add_argument("--seed", type=_seed, default=0, metavar="S", help="seed of generated heaps")
+    b.add_argument(
+        "--workers", type=_int("--workers"), metavar="W", help="processes (default: one per core)"
+    )
+    b.add_argument("--ray", metavar="ADDRESS", help="run the episodes on a Ray cluster")
+    b.add_argument("--set", action="append", metavar="K=V", help="override a param")
+    b.add_argument("--out", metavar="DIR", help="results and report go here")
+    b.add_argument("--report", metavar="DIR", help="rebuild DIR's report from results.jsonl")
+    b.set_defaults(func=cmd_bench)

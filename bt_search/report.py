@@ -1,0 +1,266 @@
+"""Benchmark report: the paper's tables and figures from ``results.jsonl``.
+
+``summarize`` groups results by (tree, heap size) into rows: reliability (success rate),
+efficiency (mean actions over successes ± standard error), action counts by primitive,
+failure modes, per-primitive success of attempts and mean reward per action.
+``write_report`` writes ``summary.json``, ``summary.md`` (Table I/II layout, with the
+paper's Table I beside ours at N = 15), ``cumulative_success.png`` (Fig. 4B) and
+``actions_vs_heap_size.png`` (Fig. 4A).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any
+
+PRIMITIVES = ("suction", "parallel_jaw", "push")
+# outcome that counts as a successful attempt of each primitive
+GOOD_OUTCOME = {"suction": "lifted", "parallel_jaw": "lifted", "push": "moved"}
+PAPER_ORDER = (
+    "random",
+    "preempted_random",
+    "preempted_random_push",
+    "largest_first",
+    "largest_first_push",
+)
+# Table I of the paper (simulation, N = 15, 1000 heaps): success rate, mean actions, SEM
+PAPER_TABLE_I: dict[str, tuple[float, float, float]] = {
+    "random": (0.888, 11.26, 0.15),
+    "preempted_random": (0.897, 8.55, 0.16),
+    "preempted_random_push": (0.943, 8.87, 0.15),
+    "largest_first": (0.903, 6.35, 0.14),
+    "largest_first_push": (0.933, 6.51, 0.14),
+}
+PAPER_N = 15
+
+
+def _mean_sem(values: list[float]) -> tuple[float | None, float]:
+    n = len(values)
+    if n == 0:
+        return None, 0.0
+    mean = sum(values) / n
+    if n < 2:
+        return mean, 0.0
+    var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    return mean, math.sqrt(var) / math.sqrt(n)
+
+
+def _tree_order(name: str) -> tuple[int, str]:
+    return (PAPER_ORDER.index(name) if name in PAPER_ORDER else len(PAPER_ORDER), name)
+
+
+def summarize(results: list[dict]) -> dict[str, Any]:
+    """``{"episodes", "rows"}``: one row per (tree, heap_size); error lines are left out.
+
+    Row fields: ``tree``, ``heap_size``, ``episodes``, ``successes``, ``success_rate``
+    (0..1), ``mean_actions`` and ``sem_actions`` (over successes; SEM = std (ddof 1) /
+    sqrt(n), 0 for n < 2; mean None without successes), ``actions`` (counts by primitive
+    over all episodes), ``failure_modes`` (counts), ``grasp_success`` (per primitive, the
+    fraction of attempts that ``lifted``, for pushes ``moved``; None without attempts) and
+    ``mean_reward`` (mean R_t over every action; None without actions).
+    """
+    groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
+    for r in results:
+        if "error" in r:
+            continue
+        groups[(r["tree"], int(r["heap_size"]))].append(r)
+    rows = []
+    for tree, n in sorted(groups, key=lambda k: (_tree_order(k[0]), k[1])):
+        eps = groups[(tree, n)]
+        wins = [r for r in eps if r["success"]]
+        mean, sem = _mean_sem([float(r["n_actions"]) for r in wins])
+        actions: Counter[str] = Counter({p: 0 for p in PRIMITIVES})
+        attempts: Counter[str] = Counter()
+        good: Counter[str] = Counter()
+        rewards: list[float] = []
+        for r in eps:
+            actions.update(r.get("actions", {}))
+            for s in r.get("steps", []):
+                prim = s["primitive"]
+                attempts[prim] += 1
+                good[prim] += s.get("outcome") == GOOD_OUTCOME.get(prim, "lifted")
+                rewards.append(float(s.get("reward", 0.0)))
+        failures = Counter(r["failure_mode"] or "unknown" for r in eps if not r["success"])
+        rows.append(
+            {
+                "tree": tree,
+                "heap_size": n,
+                "episodes": len(eps),
+                "successes": len(wins),
+                "success_rate": len(wins) / len(eps),
+                "mean_actions": mean,
+                "sem_actions": sem,
+                "actions": dict(actions),
+                "failure_modes": dict(sorted(failures.items())),
+                "grasp_success": {
+                    p: (good[p] / attempts[p] if attempts[p] else None)
+                    for p in sorted(set(PRIMITIVES) | set(attempts), key=_prim_order)
+                },
+                "mean_reward": sum(rewards) / len(rewards) if rewards else None,
+            }
+        )
+    return {"episodes": sum(r["episodes"] for r in rows), "rows": rows}
+
+
+def _prim_order(p: str) -> tuple[int, str]:
+    return (PRIMITIVES.index(p) if p in PRIMITIVES else len(PRIMITIVES), p)
+
+
+# -- Markdown ---------------------------------------------------------------------------
+def _fmt_actions(mean: float | None, sem: float) -> str:
+    return "–" if mean is None else f"{mean:.2f} ± {sem:.2f}"
+
+
+def _markdown(summary: dict, errors: list[dict], wall_s: float | None, workers: int | None) -> str:
+    rows = summary["rows"]
+    lines = ["# Benchmark summary", ""]
+    info = f"{summary['episodes']} episodes"
+    if wall_s is not None:
+        info += f" in {wall_s:.1f} s"
+    if workers is not None:
+        info += f" on {workers} worker{'s' if workers != 1 else ''}"
+    if errors:
+        info += f"; {len(errors)} episode(s) raised (not counted)"
+    lines += [info + ".", ""]
+    lines += [
+        "## Reliability and efficiency (Table I)",
+        "",
+        "Mean actions are over successful episodes, ± the standard error of the mean. "
+        f"The paper's column is its Table I (simulation, N = {PAPER_N}, 1000 heaps).",
+        "",
+        "| policy | N | episodes | success | mean actions | paper success | paper actions |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        paper = PAPER_TABLE_I.get(r["tree"]) if r["heap_size"] == PAPER_N else None
+        ps, pa = ("", "") if paper is None else (f"{100 * paper[0]:.1f}%", _fmt_actions(*paper[1:]))
+        lines.append(
+            f"| {r['tree']} | {r['heap_size']} | {r['episodes']} | "
+            f"{100 * r['success_rate']:.1f}% | {_fmt_actions(r['mean_actions'], r['sem_actions'])}"
+            f" | {ps} | {pa} |"
+        )
+    lines += [
+        "",
+        "## Actions and failure modes (Table II)",
+        "",
+        "Action counts over all episodes; in brackets the fraction of attempts that lifted "
+        "the object (grasps) or moved it (pushes).",
+        "",
+        "| policy | N | suction | parallel jaw | push | mean reward | failure modes |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        cells = []
+        for p in PRIMITIVES:
+            frac = r["grasp_success"].get(p)
+            cells.append(f"{r['actions'].get(p, 0)}" + ("" if frac is None else f" ({frac:.0%})"))
+        fm = ", ".join(f"{k} {v}" for k, v in r["failure_modes"].items()) or "–"
+        mr = "–" if r["mean_reward"] is None else f"{r['mean_reward']:+.3f}"
+        lines.append(f"| {r['tree']} | {r['heap_size']} | {' | '.join(cells)} | {mr} | {fm} |")
+    if errors:
+        lines += ["", "## Episodes that raised", ""]
+        for e in errors:
+            lines.append(f"- `{e['tree_file']}` {e['heap_file']} #{e['index']}: {e['error']}")
+    return "\n".join(lines) + "\n"
+
+
+# -- figures ----------------------------------------------------------------------------
+def _plot_cumulative(path: Path, results: list[dict], summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = sorted({r["heap_size"] for r in summary["rows"]}) or [0]
+    fig, axes = plt.subplots(1, len(sizes), figsize=(5 * len(sizes), 4), squeeze=False)
+    for ax, n in zip(axes[0], sizes, strict=True):
+        for row in summary["rows"]:
+            if row["heap_size"] != n:
+                continue
+            eps = [r for r in results if r["tree"] == row["tree"] and r["heap_size"] == n]
+            wins = sorted(r["n_actions"] for r in eps if r["success"])
+            kmax = max([2 * n, *wins, 1])
+            ks = list(range(kmax + 1))
+            ys = [sum(1 for w in wins if w <= k) / len(eps) for k in ks]
+            ax.step(ks, ys, where="post", label=row["tree"])
+        ax.set_xlabel("actions k")
+        ax.set_ylabel("fraction of episodes successful within k actions")
+        ax.set_title(f"N = {n}")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_vs_size(path: Path, summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    trees = sorted({r["tree"] for r in summary["rows"]}, key=_tree_order)
+    for tree in trees:
+        pts = [r for r in summary["rows"] if r["tree"] == tree and r["mean_actions"] is not None]
+        if pts:
+            ax.errorbar(
+                [r["heap_size"] for r in pts],
+                [r["mean_actions"] for r in pts],
+                yerr=[r["sem_actions"] for r in pts],
+                marker="o",
+                capsize=3,
+                label=tree,
+            )
+    ax.set_xlabel("heap size N")
+    ax.set_ylabel("mean actions (successes) ± SEM")
+    ax.grid(alpha=0.3)
+    if trees:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(
+    out_dir: Path, results: list[dict], wall_s: float | None, workers: int | None
+) -> Path:
+    """Write summary.json, summary.md and the two figures into ``out_dir``; returns summary.md.
+
+    ``results`` may include error lines (``"error"`` key): they are not counted, only listed.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    good = [r for r in results if "error" not in r]
+    errors = [r for r in results if "error" in r]
+    summary = summarize(good)
+    doc = {
+        "episodes": summary["episodes"],
+        "errors": len(errors),
+        "wall_s": None if wall_s is None else round(wall_s, 3),
+        "workers": workers,
+        "rows": summary["rows"],
+    }
+    (out_dir / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
+    md = out_dir / "summary.md"
+    md.write_text(_markdown(summary, errors, wall_s, workers))
+    _plot_cumulative(out_dir / "cumulative_success.png", good, summary)
+    _plot_vs_size(out_dir / "actions_vs_heap_size.png", summary)
+    return md
+
+
+def rebuild_report(out_dir: Path) -> Path:
+    """Rebuild the report from ``out_dir/results.jsonl`` alone (wall time and workers unknown)."""
+    from bt_search.bench import RESULTS, read_results, split_results
+
+    path = Path(out_dir) / RESULTS
+    if not path.exists():
+        from bt_search.errors import UsageError
+
+        raise UsageError(f"{path}: no such file (run `bt-search bench ... --out {out_dir}` first)")
+    results, errors = split_results(read_results(path))
+    return write_report(Path(out_dir), results + errors, None, None)
