@@ -241,10 +241,10 @@ def plan_parallel_jaw(
     """The best grasp of ``grasps`` that a vertically descending gripper can reach now.
 
     ``margin`` (m) is the clearance every collision check keeps, so that a grasp the
-    planner accepts is not a millimetre-deep collision when executed with noise. The
-    fingertips stop above the bin floor (a gripper cannot go through it), which
-    is what lets thin objects lying flat be grasped: they stop ``2 * margin`` above it, so
-    that the floor itself still clears the ``margin`` of the finger check.
+    planner accepts is not a millimetre-deep collision when executed with noise. A
+    gripper cannot go through the bin floor: where a fingertip would, the gripper stops
+    just above it (at most ``max_floor_raise`` higher than planned, the pads still
+    reaching below both contacts), which is what lets thin objects lying flat be grasped.
 
     ``T_world_object`` (4,4) is the object's pose; ``heightmap`` the heap's top surface.
     Grasps whose axis tilts more than ``max_axis_tilt`` (rad) from horizontal are skipped.
@@ -280,13 +280,16 @@ def plan_parallel_jaw(
     fingers = np.concatenate([C - sep, C + sep])  # (2m,3)
     app2 = np.tile(approach, (2, 1))
     tips = fingers + app2 * spec.tip_depth  # (2m,3) fingertip centres
-    # the gripper descends vertically and stops on the floor: raise tips that would reach
-    # it, by at most max_floor_raise (further, the fingers would leave the grasp line)
-    floor_tip = heightmap.floor_z + 2 * margin
-    raise_ok = (floor_tip - tips[:, 2] <= max_floor_raise).reshape(2, -1).all(axis=0)
-    tips[:, 2] = np.maximum(tips[:, 2], floor_tip)
-    half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2]) + margin
+    # the gripper descends vertically and stops on the floor: where a fingertip would reach
+    # it the whole gripper rises, by at most max_floor_raise, and both pads must still
+    # reach below their contacts (2 mm) to close on the planned grasp line
     m = len(idx)
+    floor_tip = heightmap.floor_z + margin + 0.001
+    rise = np.maximum(0.0, floor_tip - tips[:, 2].reshape(2, m).min(axis=0))  # (m,)
+    tips[:, 2] += np.tile(rise, 2)
+    below_contacts = (tips[:, 2] <= fingers[:, 2] - 0.002).reshape(2, m).all(axis=0)
+    raise_ok = (rise <= max_floor_raise) & below_contacts
+    half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2]) + margin
     # a rigid finger descending vertically hits the top surface iff some point of it ends
     # below the heightmap there: check sections from the tip up the (possibly tilted) finger
     finger_ok = raise_ok.copy()

@@ -11,7 +11,7 @@ convex hull (pybullet treats a dynamic mesh collider as its convex hull anyway, 
 grasp planner, the physics and the masks see the same solid) with at most
 ``MAX_HULL_VERTICES`` vertices, expressed in its principal frame of inertia (origin at the
 centre of mass, axes along the principal axes, so the inertia is diagonal). Sizes are
-chosen per model, deterministically, so that the smallest extent is 1.5-4.5 cm (a 5 cm
+chosen per model, deterministically, so that the smallest extent is 1.5-4 cm (a 5 cm
 parallel-jaw opening fits across it) and the largest 4-12 cm. Mass is the hull volume
 times a density drawn in 400-800 kg/m^3, clipped to [0.02, 0.5] kg.
 
@@ -44,8 +44,11 @@ OBJECT_SET_SEED = 20190520
 SPLIT_SEED = 1600
 TEST_FRACTION = 0.2
 MAX_HULL_VERTICES = 100
-SMALLEST_EXTENT = (0.015, 0.045)
-"""Allowed range of a model's smallest extent (metres)."""
+SMALLEST_EXTENT = (0.015, 0.04)
+"""Allowed range of a model's smallest extent (metres): a 5 cm jaw opening fits across it
+with the 1 cm a finger needs on either side of the object to close on it."""
+THIN_MAX = SMALLEST_EXTENT[1] - 0.001
+"""Largest thin dimension the procedural families draw (metres)."""
 LARGEST_EXTENT = (0.04, 0.12)
 """Allowed range of a model's largest extent (metres)."""
 DENSITY = (400.0, 800.0)
@@ -153,8 +156,8 @@ def _within_sizes(extents: np.ndarray) -> bool:
 
 
 def _sorted_dims(rng: np.random.Generator) -> tuple[float, float, float]:
-    """Smallest in 1.6-4.4 cm, largest in 4.2-11.8 cm, the middle between."""
-    a = rng.uniform(0.016, 0.044)
+    """Smallest in 1.6-3.9 cm, largest in 4.2-11.8 cm, the middle between."""
+    a = rng.uniform(0.016, THIN_MAX)
     c = rng.uniform(max(0.042, a + 0.005), 0.118)
     b = rng.uniform(a, c)
     return a, b, c
@@ -167,16 +170,16 @@ def _box(rng: np.random.Generator) -> np.ndarray:
 def _cylinder(rng: np.random.Generator) -> np.ndarray:
     sections = int(rng.integers(12, 25))
     if rng.random() < 0.5:  # tall: bottles, cans standing up
-        d = rng.uniform(0.016, 0.044)
+        d = rng.uniform(0.016, THIN_MAX)
         h = rng.uniform(max(0.042, d), 0.118)
     else:  # squat: tins, rolls of tape
-        h = rng.uniform(0.016, 0.044)
+        h = rng.uniform(0.016, THIN_MAX)
         d = rng.uniform(max(0.042, h), 0.10)
     return trimesh.creation.cylinder(radius=d / 2, height=h, sections=sections).vertices
 
 
 def _capsule(rng: np.random.Generator) -> np.ndarray:
-    d = rng.uniform(0.016, 0.044)
+    d = rng.uniform(0.016, THIN_MAX)
     length = rng.uniform(max(0.042, d + 0.01), 0.118)
     m = trimesh.creation.capsule(height=length - d, radius=d / 2, count=[10, 10])
     return m.vertices
@@ -189,10 +192,10 @@ def _ellipsoid(rng: np.random.Generator) -> np.ndarray:
 def _cone(rng: np.random.Generator) -> np.ndarray:
     sections = int(rng.integers(12, 25))
     if rng.random() < 0.5:
-        d = rng.uniform(0.02, 0.044)
+        d = rng.uniform(0.02, THIN_MAX)
         h = rng.uniform(0.045, 0.118)
     else:
-        h = rng.uniform(0.02, 0.044)
+        h = rng.uniform(0.02, THIN_MAX)
         d = rng.uniform(0.045, 0.10)
     return trimesh.creation.cone(radius=d / 2, height=h, sections=sections).vertices
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import py_trees
 
@@ -9,7 +10,29 @@ from bt_search.leaf import Arg, Leaf
 
 Status = py_trees.common.Status
 
-ORDERS = ("random", "largest_first", "smallest_first", "highest_first")
+ORDERS = ("random", "largest_first", "smallest_first", "highest_first", "occluders_first")
+
+
+def occluder_scores(
+    masks: list, target_mask: np.ndarray, depth: np.ndarray, ring_px: int = 6, above: float = 0.005
+) -> dict[int, int]:
+    """How much each object lies on top of the target, from what a camera sees.
+
+    The pixels of a ``ring_px`` ring around the target's visible mask that belong to
+    another object and are at least ``above`` metres nearer the camera than the
+    target's median depth: an object resting on the target borders its visible part from
+    above. Returns {object id: pixel count} for objects with a count > 0.
+    """
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    ring = cv2.dilate(target_mask.astype(np.uint8), kernel).astype(bool) & ~target_mask
+    target_depth = float(np.median(depth[target_mask]))
+    higher = ring & (depth < target_depth - above)
+    scores = {}
+    for m in masks:
+        n = int(np.count_nonzero(higher & m.mask))
+        if n:
+            scores[m.id] = n
+    return scores
 
 
 class RankObjects(Leaf, leaf_name="rank_objects"):
@@ -17,8 +40,10 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
 
     ``random`` shuffles with the episode's seeded generator; ``largest_first`` sorts by
     visible area, largest first; ``smallest_first`` the reverse; ``highest_first`` by the
-    height of the object's top (nearest to the camera first). ``target_first`` puts the
-    recognised target at the head (Preempted Random, Largest-First).
+    height of the object's top (nearest to the camera first); ``occluders_first`` puts the
+    objects seen lying on the visible target first (most contact first), then the rest
+    largest first (all largest first while the target is hidden). ``target_first`` puts
+    the recognised target at the head (Preempted Random, Largest-First).
     SUCCESS: ``priority`` holds the ids. FAILURE: no object is visible.
     """
 
@@ -46,9 +71,15 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
             masks.sort(key=lambda m: (-m.area, m.id))
         elif order == "smallest_first":
             masks.sort(key=lambda m: (m.area, m.id))
-        else:  # highest_first: nearest depth on the mask
+        elif order == "highest_first":  # nearest depth on the mask
             depth = self.bb.observation.depth
             masks.sort(key=lambda m: (float(np.min(depth[m.mask])), m.id))
+        else:  # occluders_first
+            target_mask = next((m.mask for m in masks if m.id == self.bb.target_id), None)
+            scores = {}
+            if target_mask is not None:
+                scores = occluder_scores(masks, target_mask, self.bb.observation.depth)
+            masks.sort(key=lambda m: (-scores.get(m.id, 0), -m.area, m.id))
         ids = [m.id for m in masks]
         target = self.bb.target_id
         if self.args["target_first"] and target in ids:
