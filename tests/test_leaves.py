@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import py_trees
 import pytest
 from conftest import tick
@@ -162,3 +163,41 @@ def test_plan_push_and_streak(backend, planner, episode_state):
         assert episode_state.steps[-1].primitive == "push"
     else:
         assert "push" in leaf.feedback_message
+
+
+def test_occluders_first_puts_what_lies_on_the_target_first(backend, episode_state):
+    from bt_search.leaves.ranking import occluder_scores
+    from primitives.types import ObjectMask
+
+    # a synthetic view: the target (far, depth 0.75) with a box lying across its right end
+    depth = np.full((60, 80), 0.76, np.float32)
+    target = np.zeros((60, 80), bool)
+    target[20:40, 10:50] = True
+    depth[target] = 0.75
+    on_top = np.zeros_like(target)
+    on_top[15:45, 48:60] = True  # overlaps the target's end, nearer the camera
+    depth[on_top] = 0.72
+    target &= ~on_top
+    beside = np.zeros_like(target)
+    beside[50:58, 10:30] = True  # far from the target
+    depth[beside] = 0.73
+    masks = [ObjectMask.from_mask(i, m) for i, m in enumerate([target, on_top, beside])]
+    scores = occluder_scores(masks, target, depth)
+    assert scores.get(1, 0) > 0 and 2 not in scores and 0 not in scores
+
+
+def test_object_filters_of_the_planners(backend, planner, episode_state):
+    heap = backend.generate_heap(5, seed=11)
+    backend.reset(heap)
+    for name in ["observe", "segment", "recognize_target", "rank_objects"]:
+        tick(make(name, backend, planner))
+    target = BB.get("/target_id")
+    others = make("plan_grasp", backend, planner, threshold=0.0, objects="others")
+    if tick(others) == S.SUCCESS:
+        assert BB.get("/action").object_id != target
+    only = make("plan_grasp", backend, planner, threshold=0.0, objects="target")
+    status = tick(only)
+    if target is None:
+        assert status == S.FAILURE
+    elif status == S.SUCCESS:
+        assert BB.get("/action").object_id == target

@@ -7,6 +7,18 @@ import py_trees
 from bt_search.leaf import Arg, Leaf
 from bt_search.planning import GRASP_POLICIES, PLANNERS
 
+OBJECT_FILTERS = ("all", "target", "others")
+
+
+def select_objects(priority: tuple[int, ...], target: int | None, which: str) -> list[int]:
+    """The priority list, or only the recognised target, or all but it."""
+    if which == "target":
+        return [i for i in priority if i == target]
+    if which == "others":
+        return [i for i in priority if i != target]
+    return list(priority)
+
+
 Status = py_trees.common.Status
 
 
@@ -38,6 +50,13 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
             "mesh: precomputed grasps (sim); image: GQ-CNN (robot)",
             choices=PLANNERS,
         ),
+        Arg(
+            "objects",
+            str,
+            "all",
+            "which entries of the priority list to consider: all, only the target, all but it",
+            choices=OBJECT_FILTERS,
+        ),
     )
     READS = ("observation", "priority", "target_id")
     WRITES = ("action",)
@@ -52,7 +71,7 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         t_target = t_other if t_target is None else t_target
         policies = tuple(self.args["policies"])
         best_seen: tuple[float, int] | None = None
-        for object_id in self.bb.priority:
+        for object_id in select_objects(self.bb.priority, target, self.args["objects"]):
             grasp, _ = planner.best_grasp(obs, object_id, policies, self.args["planner"])
             if grasp is None:
                 continue
@@ -67,7 +86,7 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
             if best_seen is None or grasp.quality > best_seen[0]:
                 best_seen = (grasp.quality, object_id)
         self.bb.action = None
-        n = len(self.bb.priority)
+        n = len(select_objects(self.bb.priority, target, self.args["objects"]))
         if best_seen is None:
             self.feedback_message = f"no collision-free grasp on any of {n} objects"
         else:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import py_trees
 
 from bt_search.leaf import Arg, Leaf
+from bt_search.leaves.grasping import OBJECT_FILTERS, select_objects
 
 Status = py_trees.common.Status
 
@@ -17,7 +18,16 @@ class PlanPush(Leaf, leaf_name="plan_push"):
     object on the list can be pushed (failure mode ``no_action``).
     """
 
-    READS = ("observation", "priority", "masks")
+    ARGS = (
+        Arg(
+            "objects",
+            str,
+            "all",
+            "which entries of the priority list to consider",
+            choices=OBJECT_FILTERS,
+        ),
+    )
+    READS = ("observation", "priority", "masks", "target_id")
     WRITES = ("action",)
     FAILURE_MODE = "no_action"
 
@@ -26,7 +36,7 @@ class PlanPush(Leaf, leaf_name="plan_push"):
         planner = self.services["planner"]
         masks = {m.id: m for m in self.bb.masks}
         reasons = []
-        for object_id in self.bb.priority:
+        for object_id in select_objects(self.bb.priority, self.bb.target_id, self.args["objects"]):
             push, reason = planner.push(obs, masks[object_id])
             if push is not None:
                 self.bb.action = push
