@@ -173,7 +173,9 @@ class PybulletBackend:
             oid: np.asarray(w.models[oid].mesh.vertices) @ T[:3, :3].T + T[:3, 3]
             for oid, T in poses.items()
         }
-        frame = render_frame(self.camera, w.client, {oid: w.bodies[oid] for oid in ids}, verts)
+        frame = render_frame(
+            self.camera, w.client, {oid: w.bodies[oid] for oid in ids}, verts, render=w.render
+        )
         objects = tuple(
             ObjectState(
                 id=oid,

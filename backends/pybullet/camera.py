@@ -10,6 +10,7 @@ on the pixel pybullet draws it on.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -96,6 +97,11 @@ class Camera:
         Returns rgb (H,W,3) uint8, depth (H,W) float32 metres along the optical axis, and
         seg (H,W) int32 body id per pixel (-1 where nothing was drawn).
         """
+        rgb, zb, seg = self.render_raw(client)
+        return rgb, self.depth_from_zbuffer(zb), seg
+
+    def render_raw(self, client: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """rgb (H,W,3) uint8, OpenGL z-buffer (H,W) in [0, 1] and seg (H,W) int32."""
         _, _, rgba, zbuf, seg = p.getCameraImage(
             self.width,
             self.height,
@@ -108,11 +114,27 @@ class Camera:
         )
         shape = (self.height, self.width)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(shape + (4,))[:, :, :3].copy()
-        zb = np.asarray(zbuf, dtype=np.float64).reshape(shape)
+        zb = np.asarray(zbuf).reshape(shape).copy()
+        seg = np.asarray(seg, dtype=np.int32).reshape(shape).copy()
+        return rgb, zb, seg
+
+    def depth_from_zbuffer(self, zbuf: np.ndarray) -> np.ndarray:
+        """(H,W) float32 metres along the optical axis from an OpenGL z-buffer."""
+        zb = np.asarray(zbuf, dtype=np.float64)
         n, f = self.near, self.far
-        depth = (f * n / (f - (f - n) * zb)).astype(np.float32)
-        seg = np.asarray(seg, dtype=np.int32).reshape(shape)
-        return rgb, depth, seg
+        return (f * n / (f - (f - n) * zb)).astype(np.float32)
+
+    @property
+    def key(self) -> tuple:
+        """A hashable identity of what this camera renders (size, intrinsics, pose, clip)."""
+        return (
+            self.width,
+            self.height,
+            self.K.tobytes(),
+            self.T_world_camera.tobytes(),
+            self.near,
+            self.far,
+        )
 
     # ---- geometry ----------------------------------------------------------------------
 
@@ -179,15 +201,19 @@ def render_frame(
     bodies: dict[int, int],
     vertices_world: dict[int, np.ndarray],
     timers: dict[str, float] | None = None,
+    render: Callable[[Camera], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
 ) -> Frame:
     """Render and build masks for the objects in ``bodies`` (object id -> body id).
+
+    ``render(camera)`` -> (rgb, depth, seg) replaces :meth:`Camera.render` if given
+    (the world's composited rendering, :meth:`World.render`).
 
     Modal masks come from the segmentation buffer; amodal masks from the projected hull
     vertices (``vertices_world``, object id -> (V,3)), united with the modal mask so that
     modal <= amodal holds pixel by pixel despite rasterisation differences at the edges.
     """
     t0 = time.perf_counter()
-    rgb, depth, seg = camera.render(client)
+    rgb, depth, seg = render(camera) if render is not None else camera.render(client)
     modal: dict[int, np.ndarray] = {}
     amodal: dict[int, np.ndarray] = {}
     for oid, body in bodies.items():

@@ -20,7 +20,7 @@ import pybullet as p
 
 from backends.pybullet.camera import Camera, render_frame
 from backends.pybullet.objects import ObjectSet, SplitQuery
-from backends.pybullet.world import World
+from backends.pybullet.world import PhysicsConfig, World
 
 HEAP_FORMAT = "bt_search.heap/1"
 
@@ -108,9 +108,11 @@ class HeapConfig:
     ``center_sigma``: std of the heap centre about the bin centre; ``offset_sigma``: std of
     each object's planar offset from the heap centre; both clipped so the object starts
     inside the bin. ``drop_height``: height of the dropped object's centre above the floor
-    (raised when the heap has grown taller than that). After each drop, step until all
-    objects move slower than ``drop_rest_speed`` (at most ``drop_max_steps``); after the
-    last one, until they are at the world's rest speed (at most ``final_max_steps``).
+    (raised when the heap has grown taller than that); the contact-free part of the fall is
+    not stepped but computed (see ``_drop``). After each drop, step until all objects are
+    nearly at rest, slower than ``drop_rest_speed`` (at most ``drop_max_steps``; 5 cm/s
+    rather than 2 saves ~15% of the steps of a heap); after the last one, until they are
+    at the world's rest speed (at most ``final_max_steps``).
     Objects that end outside the bin are dropped again up to ``max_redrops`` times; after
     that the heap is resampled (up to ``max_attempts`` times).
     """
@@ -119,7 +121,7 @@ class HeapConfig:
     offset_sigma: float = 0.035
     drop_height: float = 0.25
     drop_clearance: float = 0.01
-    drop_rest_speed: float = 0.02
+    drop_rest_speed: float = 0.05
     drop_max_steps: int = 360
     final_max_steps: int = 720
     max_redrops: int = 3
@@ -176,8 +178,36 @@ def _drop(
     quat = _random_quaternion(rng)
     if not new:
         world.remove_object(object_id)
-    z = max(world.bin.floor_z + cfg.drop_height, _heap_top(world) + radius + cfg.drop_clearance)
-    world.add_object(object_id, model, (xy[0], xy[1], z), quat)
+    low = _heap_top(world) + radius + cfg.drop_clearance
+    z = max(world.bin.floor_z + cfg.drop_height, low)
+    # The fall from z down to ``low`` passes through empty space (above everything in the
+    # bin, inside the walls): start the object at the last step of it still above ``low``,
+    # with the speed the simulation would have given it there. This saves the ~40 steps of
+    # free fall of every drop and changes nothing else.
+    z, vz = _free_fall(z, low, world.physics)
+    body = world.add_object(object_id, model, (xy[0], xy[1], z), quat)
+    if vz:
+        p.resetBaseVelocity(body, (0.0, 0.0, vz), (0.0, 0.0, 0.0), physicsClientId=world.client)
+
+
+def _free_fall(z: float, low: float, physics: PhysicsConfig) -> tuple[float, float]:
+    """(height m, vertical speed m/s) of a body let go at rest at ``z`` after the most whole
+    timesteps of free fall that keep it at or above ``low``.
+
+    This is pybullet's own integration of a falling multibody, step by step (checked to
+    agree with it to 1e-15): semi-implicit Euler under gravity and Bullet's multibody
+    damping, whose force is ``-m v (c + c |v|)`` for linear damping ``c``.
+    """
+    dt, g, c = physics.timestep, physics.gravity, physics.linear_damping
+    v = 0.0
+    if g >= 0.0 or z <= low:
+        return z, v
+    while True:
+        v_next = v + dt * (g - c * v * (1.0 + abs(v)))
+        z_next = z + dt * v_next
+        if z_next < low:
+            return z, v
+        z, v = z_next, v_next
 
 
 def _objects_out(world: World) -> list[int]:
@@ -213,6 +243,7 @@ def finish_heap(
         {oid: world.bodies[oid] for oid in ids},
         {oid: world.vertices_world(oid) for oid in ids},
         timers,
+        render=world.render,
     )
     amodal = [int(frame.amodal[oid].sum()) for oid in ids]
     modal = [int(frame.modal[oid].sum()) for oid in ids]

@@ -339,7 +339,11 @@ def _world_result(action: Action, outcome: str, message: str) -> ActionResult:
 
 
 def _jaw_rays(
-    world: World, g: ParallelJawGrasp, target: int, cfg: RolloutConfig
+    world: World,
+    g: ParallelJawGrasp,
+    target: int,
+    cfg: RolloutConfig,
+    pad_centre: np.ndarray | None = None,
 ) -> list[tuple[int | None, np.ndarray, np.ndarray]]:
     """For each finger (-axis side, +axis side): what it touches first as it closes.
 
@@ -362,7 +366,12 @@ def _jaw_rays(
     across = np.unique(np.append(across, 0.0))
     along = np.unique(np.append(along, 0.0))
     offs = (across[:, None, None] * side + along[None, :, None] * app).reshape(-1, 3)
-    centre = int(np.argmin(np.linalg.norm(offs, axis=1)))
+    # the grid sits on the pads where the gripper actually is (``pad_centre``, raised when
+    # it stopped on the floor); the central ray stays on the planned grasp line
+    if pad_centre is not None:
+        offs = offs + (np.asarray(pad_centre, dtype=float) - c)
+    centre = len(offs)
+    offs = np.vstack([offs, np.zeros(3)])
     tol = 0.001 / max(g.width, 1e-6)  # 1 mm, as a ray fraction
     out: list[tuple[int | None, np.ndarray, np.ndarray]] = []
     for sign in (-1.0, 1.0):
@@ -451,7 +460,7 @@ def parallel_jaw(
     finally:
         probe.remove()
     target = world.bodies[oid]
-    (b1, p1, n1), (b2, p2, n2) = _jaw_rays(world, g, target, cfg)
+    (b1, p1, n1), (b2, p2, n2) = _jaw_rays(world, g, target, cfg, pad_centre=c)
     for b in (b1, b2):
         if b is None:
             return _world_result(commanded, "nothing", "the jaws closed on nothing")
