@@ -149,6 +149,9 @@ def save_heaps(path: str | Path, heaps: Iterable[Heap], meta: dict[str, Any]) ->
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_name, 0o666 & ~umask)  # mkstemp makes it owner-only; a dataset is shared
         os.replace(tmp_name, path)
     except BaseException:
         with contextlib.suppress(OSError):

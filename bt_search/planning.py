@@ -148,15 +148,24 @@ class GraspPlanner:
         return best, "; ".join(reasons) if best is None else ""
 
     # -- pushes ---------------------------------------------------------------------
-    def push(self, obs: Observation, mask: ObjectMask) -> tuple[Push | None, str]:
-        """The paper's push on one object: through its centre of mass towards the freest point."""
+    def push(
+        self, obs: Observation, mask: ObjectMask, center: str = "auto"
+    ) -> tuple[Push | None, str]:
+        """The paper's push on one object: through its centre of mass towards the freest point.
+
+        ``center``: ``ground_truth`` pushes through the simulator's centre of mass (the
+        paper's simulation), ``visible`` through the centroid of the object's visible
+        surface (what a camera sees), ``auto`` the first where the backend has it.
+        """
         hm = self.heightmap(obs)
         t0 = time.perf_counter()
         points = deproject_depth(obs.depth, obs.K, obs.T_world_camera)[mask.mask]
         points = points[np.isfinite(points).all(axis=1)]
         if len(points) == 0:
             return None, "no depth on the object's visible pixels"
-        if obs.ground_truth is not None:
+        if center == "ground_truth" and obs.ground_truth is None:
+            raise PlannerUnavailableError("center 'ground_truth' needs a simulated bin")
+        if center != "visible" and obs.ground_truth is not None:
             com = obs.ground_truth.by_id(mask.id).pose[:3, 3]
         else:
             com = points.mean(axis=0)

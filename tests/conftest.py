@@ -10,6 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 TREES = ROOT / "trees"
+OUR_TREES = ["occluders_first_push", "singulate_first"]
 PAPER_TREES = [
     "random",
     "preempted_random",

@@ -7,14 +7,14 @@ import subprocess
 import sys
 
 import pytest
-from conftest import PAPER_TREES, ROOT, TREES
+from conftest import OUR_TREES, PAPER_TREES, ROOT, TREES
 
 from bt_search.episode import run_episode
 from bt_search.loader import load_tree
 from bt_search.state import FAILURE_MODES
 
 
-@pytest.mark.parametrize("name", PAPER_TREES)
+@pytest.mark.parametrize("name", PAPER_TREES + OUR_TREES)
 def test_paper_tree_episode_ends_in_success_or_a_named_failure(name, backend, planner):
     tree = load_tree(TREES / f"{name}.yaml")
     assert tree.name == name
@@ -25,7 +25,7 @@ def test_paper_tree_episode_ends_in_success_or_a_named_failure(name, backend, pl
     if r.success:
         assert r.steps[-1].target and r.steps[-1].outcome == "lifted"
         assert r.failure_mode is None
-    push_tree = name.endswith("_push")
+    push_tree = "push_limit" in tree.params  # the trees with pushing declare a push limit
     t_thresh, t_high = tree.params["t_thresh"], tree.params.get("t_high", tree.params["t_thresh"])
     for s in r.steps:
         assert s.primitive in ("suction", "parallel_jaw", "push")

@@ -153,6 +153,8 @@ def test_plan_push_and_streak(backend, planner, episode_state):
     backend.reset(heap)
     for name in ["observe", "segment", "recognize_target", "rank_objects"]:
         tick(make(name, backend, planner))
+    seen = make("plan_push", backend, planner, center="visible")
+    assert tick(seen) in (S.SUCCESS, S.FAILURE)
     leaf = make("plan_push", backend, planner)
     status = tick(leaf)
     if status == S.SUCCESS:

@@ -26,6 +26,13 @@ class PlanPush(Leaf, leaf_name="plan_push"):
             "which entries of the priority list to consider",
             choices=OBJECT_FILTERS,
         ),
+        Arg(
+            "center",
+            str,
+            "auto",
+            "push line through: ground_truth centre of mass (sim), visible surface centroid",
+            choices=("auto", "ground_truth", "visible"),
+        ),
     )
     READS = ("observation", "priority", "masks", "target_id")
     WRITES = ("action",)
@@ -37,7 +44,7 @@ class PlanPush(Leaf, leaf_name="plan_push"):
         masks = {m.id: m for m in self.bb.masks}
         reasons = []
         for object_id in select_objects(self.bb.priority, self.bb.target_id, self.args["objects"]):
-            push, reason = planner.push(obs, masks[object_id])
+            push, reason = planner.push(obs, masks[object_id], self.args["center"])
             if push is not None:
                 self.bb.action = push
                 self.feedback_message = f"push object {object_id}"

@@ -1,0 +1,38 @@
+name: singulate_first
+description: "Ours: grasp the target when possible; if it is seen but cannot be grasped, push it once into free space; else remove what lies on it, largest first while it is hidden"
+params:
+  t_thresh: 0.15      # grasp threshold for the target (paper, sim)
+  t_high: 0.30        # grasp threshold for every other object
+  t_r: 0.9            # target recognition threshold
+  push_limit: 3       # a 4th push in a row fails the search
+  singulate_pushes: 1 # pushes of the visible target in a row before clearing around it
+  steps_per_object: 2 # 2N timesteps
+root:
+  selector:
+    - target_extracted
+    - success_is_running:
+        sequence:
+          name: timestep
+          memory: true
+          children:
+            - within_step_limit: {per_object: $steps_per_object}
+            - target_in_bin
+            - observe
+            - segment: {method: auto}
+            - recognize_target: {method: auto, threshold: $t_r}
+            - rank_objects: {order: occluders_first, target_first: true}
+            - selector:
+                name: choose
+                children:
+                  - plan_grasp: {name: grasp target, objects: target, threshold: $t_thresh}
+                  - sequence:
+                      name: singulate target
+                      children:
+                        - target_visible
+                        - push_streak_below: {max: $singulate_pushes}
+                        - plan_push: {objects: target, center: visible}
+                  - plan_grasp: {name: clear occluders, objects: others, threshold: $t_high}
+                  - sequence:
+                      name: push anything
+                      children: [push_streak_below: {max: $push_limit}, plan_push: {center: visible}]
+            - execute
