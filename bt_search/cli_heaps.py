@@ -52,23 +52,6 @@ def _reported(func: Any) -> Any:
     return run
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"count must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"count must be >= 1, got {value}")
-    return value
-
-
-def _index(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"heap index must be an integer, got {text!r}") from None
-
-
 def _load(file: str) -> HeapDataset:
     try:
         return load_heaps(file)
@@ -197,7 +180,10 @@ def cmd_heaps_show(args: argparse.Namespace) -> int:
 
 def add_heaps_commands(sub: Any) -> None:
     """Add ``heaps generate`` and ``heaps show`` to the ``bt-search`` subcommands ``sub``."""
-    from bt_search.cli import _heap_size, _seed
+    from bt_search.cli import _heap_size, _seed, int_arg
+
+    _count = int_arg("count", minimum=1)
+    _index = int_arg("heap index")
 
     h = sub.add_parser("heaps", help="generate and inspect heap datasets")
     hs = h.add_subparsers(dest="heaps_command", required=True, metavar="COMMAND")

@@ -214,6 +214,18 @@ class _Probe:
         self.bodies = []
 
 
+def _deepest_at(
+    world: World, shape: _Shape, pose: tuple[np.ndarray, list[float]]
+) -> tuple[float, int | None]:
+    """How deep one tool shape placed at ``pose`` penetrates anything, and what."""
+    probe = _Probe(world, [shape])
+    try:
+        probe.place([pose])
+        return probe.deepest()
+    finally:
+        probe.remove()
+
+
 def _describe_body(world: World, body: int | None) -> str:
     if body is None:
         return "nothing"
@@ -501,12 +513,9 @@ def suction(world: World, g: SuctionGrasp, cfg: RolloutConfig, commanded: Action
     t1, _ = orthonormal_basis(app[None])
     quat = _frame_quat(t1[0], -app)
     centre = pt - app * (offset + spec.tool_length / 2)
-    probe = _Probe(world, [_Shape("cylinder", (spec.tool_radius, spec.tool_length))])
-    try:
-        probe.place([(centre, quat)])
-        depth, body = probe.deepest()
-    finally:
-        probe.remove()
+    depth, body = _deepest_at(
+        world, _Shape("cylinder", (spec.tool_radius, spec.tool_length)), (centre, quat)
+    )
     if depth > cfg.penetration_tolerance:
         return _world_result(
             commanded,
@@ -565,12 +574,7 @@ def push(world: World, a: Push, cfg: RolloutConfig, commanded: Action) -> Action
     hz = cfg.push_tool_height / 2
     quat = _frame_quat(d, np.array([0.0, 0.0, 1.0]))
     lift = np.array([0.0, 0.0, hz])
-    probe = _Probe(world, [_Shape("box", (hx, hy, hz))])
-    try:
-        probe.place([(s + lift, quat)])
-        depth, body = probe.deepest()
-    finally:
-        probe.remove()
+    depth, body = _deepest_at(world, _Shape("box", (hx, hy, hz)), (s + lift, quat))
     if depth > cfg.penetration_tolerance:
         return _world_result(
             commanded,
