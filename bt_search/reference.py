@@ -98,6 +98,9 @@ def _leaf_block(cls: type[Leaf]) -> list[str]:
         keys.append("reads: " + ", ".join(cls.READS))
     if cls.WRITES:
         keys.append("writes: " + ", ".join(cls.WRITES))
+    mode = getattr(cls, "FAILURE_MODE", None)
+    if mode:
+        keys.append(f"failure mode: {mode}")
     if keys:
         lines.extend(_wrap("; ".join(keys), 6))
     lines.extend(_args_block(cls.ARGS, 6))
