@@ -26,7 +26,7 @@ test: lint
 	$(BIN)/python -m pytest -q -n $(JOBS)
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) -m slow
+	$(BIN)/python -m pytest -q -n $(JOBS) -m slow || [ $$? -eq 5 ]  # 5: no slow test yet
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/foundation.py
