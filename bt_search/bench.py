@@ -20,6 +20,7 @@ import contextlib
 import json
 import multiprocessing as mp
 import os
+import resource
 import sys
 import time
 import traceback
@@ -231,6 +232,8 @@ def run_item(item: dict) -> dict:
         }
     record["worker"] = _WORKER.get("worker")
     record["wall_s"] = round(time.perf_counter() - t0, 4)
+    # peak resident memory of this worker so far (Linux reports KiB): flat over a long run
+    record["worker_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return record
 
 

@@ -226,6 +226,19 @@ def _plot_vs_size(path: Path, summary: dict) -> None:
     plt.close(fig)
 
 
+def worker_memory(results: list[dict]) -> dict[str, dict[str, float]]:
+    """Per worker, its peak resident memory (MB) after its first and its last episode, in
+    the order the results were written: a flat run has ``first`` close to ``last``."""
+    out: dict[str, dict[str, float]] = {}
+    for r in results:
+        if r.get("worker_rss_mb") is None or r.get("worker") is None:
+            continue
+        w = out.setdefault(str(r["worker"]), {"first": r["worker_rss_mb"], "episodes": 0})
+        w["last"] = r["worker_rss_mb"]
+        w["episodes"] += 1
+    return out
+
+
 def write_report(
     out_dir: Path, results: list[dict], wall_s: float | None, workers: int | None
 ) -> Path:
@@ -238,16 +251,26 @@ def write_report(
     good = [r for r in results if "error" not in r]
     errors = [r for r in results if "error" in r]
     summary = summarize(good)
+    memory = worker_memory(results)
     doc = {
         "episodes": summary["episodes"],
         "errors": len(errors),
+        "worker_memory_mb": memory,
         "wall_s": None if wall_s is None else round(wall_s, 3),
         "workers": workers,
         "rows": summary["rows"],
     }
     (out_dir / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     md = out_dir / "summary.md"
-    md.write_text(_markdown(summary, errors, wall_s, workers))
+    text = _markdown(summary, errors, wall_s, workers)
+    if memory:
+        lines = [
+            f"- worker {w}: {m['first']:.0f} MB -> {m['last']:.0f} MB, {m['episodes']} episodes"
+            for w, m in sorted(memory.items())
+        ]
+        head = "Peak resident memory per worker after its first and its last episode:"
+        text += "\n## Memory\n\n" + head + "\n\n" + "\n".join(lines) + "\n"
+    md.write_text(text)
     _plot_cumulative(out_dir / "cumulative_success.png", good, summary)
     _plot_vs_size(out_dir / "actions_vs_heap_size.png", summary)
     return md

@@ -15,7 +15,7 @@ from bt_search.report import summarize
 ROOT = Path(__file__).resolve().parent.parent
 TREES = [ROOT / "trees" / "largest_first.yaml", ROOT / "trees" / "random.yaml"]
 SOURCES = [(3, 2)]
-VOLATILE = ("timing", "wall_s", "worker")
+VOLATILE = ("timing", "wall_s", "worker", "worker_rss_mb")
 
 
 def _step(primitive: str, outcome: str, reward: float = 0.0) -> dict:
@@ -113,6 +113,10 @@ def test_two_workers_write_everything(bench_run: Path) -> None:
         ("random", 3, 2),
     }
     assert "| largest_first | 3 | 2 |" in (bench_run / "summary.md").read_text()
+    memory = doc["worker_memory_mb"]  # every episode is counted against the worker that ran it
+    assert sum(m["episodes"] for m in memory.values()) == 4
+    assert all(50 < m["first"] <= m["last"] < 4000 for m in memory.values())
+    assert "## Memory" in (bench_run / "summary.md").read_text()
 
 
 def test_rerun_adds_nothing(bench_run: Path) -> None:
