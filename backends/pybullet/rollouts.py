@@ -214,6 +214,28 @@ class _Probe:
         self.bodies = []
 
 
+def _hold(world: World, body: int, pos: list[float], orn: list[float], max_force: float) -> int:
+    """Fix ``body`` to a world frame at ``pos``/``orn`` through a constraint that pulls with at
+    most ``max_force`` newtons (a gripper's hold or a pusher's drive); move it with
+    ``p.changeConstraint(cid, jointChildPivot=...)``. Returns the constraint id."""
+    c = world.client
+    cid = p.createConstraint(
+        body,
+        -1,
+        -1,
+        -1,
+        p.JOINT_FIXED,
+        (0, 0, 0),
+        (0, 0, 0),
+        pos,
+        (0, 0, 0, 1),
+        orn,
+        physicsClientId=c,
+    )
+    p.changeConstraint(cid, maxForce=max_force, physicsClientId=c)
+    return cid
+
+
 def _deepest_at(
     world: World, shape: _Shape, pose: tuple[np.ndarray, list[float]]
 ) -> tuple[float, int | None]:
@@ -252,20 +274,7 @@ def _lift(
     body = world.bodies[object_id]
     pos, orn = world.pose(object_id)
     rim = world.bin.floor_z + world.bin.wall_height
-    cid = p.createConstraint(
-        body,
-        -1,
-        -1,
-        -1,
-        p.JOINT_FIXED,
-        (0, 0, 0),
-        (0, 0, 0),
-        pos.tolist(),
-        (0, 0, 0, 1),
-        orn.tolist(),
-        physicsClientId=c,
-    )
-    p.changeConstraint(cid, maxForce=max_force, physicsClientId=c)
+    cid = _hold(world, body, pos.tolist(), orn.tolist(), max_force)
     dz = cfg.lift_speed * world.physics.timestep
     top_z = rim + cfg.lift_height + (pos[2] - p.getAABB(body, physicsClientId=c)[0][2])
     goal = pos.copy()
@@ -588,20 +597,7 @@ def push(world: World, a: Push, cfg: RolloutConfig, commanded: Action) -> Action
         cfg.push_tool_mass, col, -1, (s + lift).tolist(), quat, physicsClientId=c
     )
     p.changeDynamics(tool, -1, lateralFriction=world.physics.object_friction, physicsClientId=c)
-    cid = p.createConstraint(
-        tool,
-        -1,
-        -1,
-        -1,
-        p.JOINT_FIXED,
-        (0, 0, 0),
-        (0, 0, 0),
-        (s + lift).tolist(),
-        (0, 0, 0, 1),
-        quat,
-        physicsClientId=c,
-    )
-    p.changeConstraint(cid, maxForce=cfg.push_max_force, physicsClientId=c)
+    cid = _hold(world, tool, (s + lift).tolist(), quat, cfg.push_max_force)
     n_steps = max(1, int(math.ceil(length / (cfg.push_speed * world.physics.timestep))))
     travelled = length
     blocked = False
