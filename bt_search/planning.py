@@ -65,6 +65,7 @@ class GraspPlanner:
         self.timers: dict[str, float] = defaultdict(float)
         self._obs: Observation | None = None
         self._heightmap: Heightmap | None = None
+        self._points: np.ndarray | None = None  # (H,W,3) world points of the depth image
         self._grasps: dict[tuple[int, str, str], tuple[Action | None, str]] = {}
 
     # -- per-observation memo -------------------------------------------------------
@@ -72,6 +73,7 @@ class GraspPlanner:
         if obs is not self._obs:
             self._obs = obs
             self._heightmap = None
+            self._points = None
             self._grasps = {}
 
     def heightmap(self, obs: Observation) -> Heightmap:
@@ -159,7 +161,9 @@ class GraspPlanner:
         """
         hm = self.heightmap(obs)
         t0 = time.perf_counter()
-        points = deproject_depth(obs.depth, obs.K, obs.T_world_camera)[mask.mask]
+        if self._points is None:  # once per observation, not once per object pushed
+            self._points = deproject_depth(obs.depth, obs.K, obs.T_world_camera)
+        points = self._points[mask.mask]
         points = points[np.isfinite(points).all(axis=1)]
         if len(points) == 0:
             return None, "no depth on the object's visible pixels"
