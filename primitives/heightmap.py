@@ -258,12 +258,16 @@ def heightmap_from_points(
     """
     x0, y0, H, W = _grid(bounds, resolution)
     P = np.asarray(points, dtype=float).reshape(-1, 3)
-    P = P[np.isfinite(P).all(axis=1)]
-    j = np.floor((P[:, 0] - x0) / resolution + 0.5).astype(np.int64)
-    i = np.floor((P[:, 1] - y0) / resolution + 0.5).astype(np.int64)
-    ok = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+    # cell coordinates before flooring; NaN and +-inf fail the range tests below, so a
+    # point is kept exactly when it is finite and inside (floor(f) >= 0 iff f >= 0, and
+    # floor(f) < W iff f < W for integer W; on [0, W) truncation equals floor)
+    fj = (P[:, 0] - x0) / resolution + 0.5
+    fi = (P[:, 1] - y0) / resolution + 0.5
+    z = P[:, 2]
+    ok = (fi >= 0) & (fi < H) & (fj >= 0) & (fj < W) & np.isfinite(z)
+    cells = fi[ok].astype(np.int64) * W + fj[ok].astype(np.int64)
     flat = np.full(H * W, -np.inf, dtype=np.float32)
-    np.maximum.at(flat, i[ok] * W + j[ok], P[ok, 2].astype(np.float32))
+    np.maximum.at(flat, cells, z[ok].astype(np.float32))
     h = flat.reshape(H, W)
     known = np.isfinite(h)
     if not known.all():

@@ -8,7 +8,9 @@ hashable, comparable and JSON-friendly; use ``np.asarray`` to compute with them.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -77,15 +79,24 @@ class BinGeometry:
 
 @dataclass(frozen=True)
 class ObjectState:
-    """Ground truth for one object in simulation: what a robot would not know."""
+    """Ground truth for one object in simulation: what a robot would not know.
+
+    ``silhouette`` makes the amodal mask; it runs when :attr:`amodal` is first read (no
+    search leaf reads it, so most observations never pay for projecting the hulls).
+    """
 
     id: int
     model: str
     pose: np.ndarray = field(repr=False, compare=False)  # (4,4) T_world_object
     modal: np.ndarray = field(repr=False, compare=False)  # (H,W) bool, visible pixels
-    amodal: np.ndarray = field(repr=False, compare=False)  # (H,W) bool, whole silhouette
+    silhouette: Callable[[], np.ndarray] = field(repr=False, compare=False)
     mesh: Mesh = field(repr=False, compare=False)
     mass: float = 0.1
+
+    @cached_property
+    def amodal(self) -> np.ndarray:
+        """(H,W) bool: the whole silhouette, hidden parts included (modal <= amodal)."""
+        return self.silhouette()
 
     @property
     def visible_fraction(self) -> float:
@@ -140,9 +151,17 @@ class ObjectMask:
 
     @staticmethod
     def from_mask(object_id: int, mask: np.ndarray, score: float = 0.0) -> ObjectMask:
-        vs, us = np.nonzero(mask)
-        c = (float(us.mean()), float(vs.mean())) if len(us) else (0.0, 0.0)
-        return ObjectMask(object_id, mask, int(len(us)), c, float(score))
+        # pixel counts per column and per row: integer sums, so the centroid is the exact
+        # mean of the pixel coordinates (as np.nonzero(mask) would give, ~5x slower)
+        m = np.asarray(mask, dtype=bool)
+        cols = np.count_nonzero(m, axis=0)
+        n = int(cols.sum())
+        if n == 0:
+            return ObjectMask(object_id, mask, 0, (0.0, 0.0), float(score))
+        rows = np.count_nonzero(m, axis=1)
+        u = int(cols @ np.arange(len(cols)))
+        v = int(rows @ np.arange(len(rows)))
+        return ObjectMask(object_id, mask, n, (u / n, v / n), float(score))
 
 
 @dataclass(frozen=True)

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from functools import partial
 
 import numpy as np
 
 from backends.base import ActionResult, BackendStatus
 from backends.pybullet import rollouts
-from backends.pybullet.camera import Camera, render_frame
+from backends.pybullet.camera import Camera, amodal_mask, render_frame
 from backends.pybullet.heaps import (
     Heap,
     HeapConfig,
@@ -174,7 +175,12 @@ class PybulletBackend:
             for oid, T in poses.items()
         }
         frame = render_frame(
-            self.camera, w.client, {oid: w.bodies[oid] for oid in ids}, verts, render=w.render
+            self.camera,
+            w.client,
+            {oid: w.bodies[oid] for oid in ids},
+            verts,
+            render=w.render,
+            amodal=False,
         )
         objects = tuple(
             ObjectState(
@@ -182,7 +188,7 @@ class PybulletBackend:
                 model=w.models[oid].key,
                 pose=poses[oid],
                 modal=frame.modal[oid],
-                amodal=frame.amodal[oid],
+                silhouette=partial(amodal_mask, self.camera, verts[oid], frame.modal[oid]),
                 mesh=w.models[oid].mesh,
                 mass=w.models[oid].mass,
             )

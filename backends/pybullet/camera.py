@@ -186,7 +186,8 @@ class Camera:
 
 @dataclass
 class Frame:
-    """One rendering: images plus per-object modal/amodal masks (object id -> (H,W) bool)."""
+    """One rendering: images plus per-object modal and (if asked for) amodal masks (object
+    id -> (H,W) bool)."""
 
     rgb: np.ndarray
     depth: np.ndarray
@@ -202,24 +203,32 @@ def render_frame(
     vertices_world: dict[int, np.ndarray],
     timers: dict[str, float] | None = None,
     render: Callable[[Camera], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+    amodal: bool = True,
 ) -> Frame:
     """Render and build masks for the objects in ``bodies`` (object id -> body id).
 
     ``render(camera)`` -> (rgb, depth, seg) replaces :meth:`Camera.render` if given
     (the world's composited rendering, :meth:`World.render`).
 
-    Modal masks come from the segmentation buffer; amodal masks from the projected hull
-    vertices (``vertices_world``, object id -> (V,3)), united with the modal mask so that
-    modal <= amodal holds pixel by pixel despite rasterisation differences at the edges.
+    Modal masks come from the segmentation buffer; amodal masks (only with ``amodal``;
+    see :func:`amodal_mask`) from the projected hull vertices (``vertices_world``,
+    object id -> (V,3)).
     """
     t0 = time.perf_counter()
     rgb, depth, seg = render(camera) if render is not None else camera.render(client)
     modal: dict[int, np.ndarray] = {}
-    amodal: dict[int, np.ndarray] = {}
+    amodals: dict[int, np.ndarray] = {}
     for oid, body in bodies.items():
         m = seg == body
         modal[oid] = m
-        amodal[oid] = camera.silhouette(vertices_world[oid]) | m
+        if amodal:
+            amodals[oid] = amodal_mask(camera, vertices_world[oid], m)
     if timers is not None:
         timers["rendering"] = timers.get("rendering", 0.0) + time.perf_counter() - t0
-    return Frame(rgb, depth, seg, modal, amodal)
+    return Frame(rgb, depth, seg, modal, amodals)
+
+
+def amodal_mask(camera: Camera, vertices_world: np.ndarray, modal: np.ndarray) -> np.ndarray:
+    """An object's amodal mask: its projected hull united with its modal mask, so that
+    modal <= amodal holds pixel by pixel despite rasterisation differences at the edges."""
+    return camera.silhouette(vertices_world) | modal
