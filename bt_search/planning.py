@@ -24,7 +24,7 @@ from primitives.geometry import deproject_depth
 from primitives.grasp_database import GraspDatabase
 from primitives.grasp_parallel_jaw import ParallelJawSpec, plan_parallel_jaw
 from primitives.grasp_suction import SuctionSpec, plan_suction
-from primitives.heightmap import Heightmap, heightmap_from_depth
+from primitives.heightmap import Heightmap, heightmap_from_points
 from primitives.push import PushSpec, plan_push
 from primitives.types import Action, ObjectMask, Observation, Push
 
@@ -76,6 +76,14 @@ class GraspPlanner:
             self._points = None
             self._grasps = {}
 
+    def _world_points(self, obs: Observation) -> np.ndarray:
+        """(H,W,3) world points of the depth image, deprojected once per observation (the
+        heightmap and every push share them)."""
+        self._for(obs)
+        if self._points is None:
+            self._points = deproject_depth(obs.depth, obs.K, obs.T_world_camera)
+        return self._points
+
     def heightmap(self, obs: Observation) -> Heightmap:
         """The bin as a top-surface heightmap (walls included), built once per observation."""
         self._for(obs)
@@ -83,10 +91,8 @@ class GraspPlanner:
             t0 = time.perf_counter()
             xmin, xmax, ymin, ymax = obs.bin.bounds
             m = obs.bin.wall_thickness + 0.02
-            self._heightmap = heightmap_from_depth(
-                obs.depth,
-                obs.K,
-                obs.T_world_camera,
+            self._heightmap = heightmap_from_points(
+                self._world_points(obs).reshape(-1, 3),
                 (xmin - m, xmax + m, ymin - m, ymax + m),
                 resolution=self.resolution,
                 floor_z=obs.bin.floor_z,
@@ -96,12 +102,21 @@ class GraspPlanner:
 
     # -- grasps ---------------------------------------------------------------------
     def grasp(
-        self, obs: Observation, object_id: int, policy: str, planner: str = "auto"
+        self,
+        obs: Observation,
+        object_id: int,
+        policy: str,
+        planner: str = "auto",
+        exclude: tuple[tuple[float, float, float], ...] = (),
     ) -> tuple[Action | None, str]:
-        """The best grasp of one policy on one object now, or None and the reason."""
+        """The best grasp of one policy on one object now, or None and the reason.
+
+        ``exclude``: world points (jaw centres, suction contacts) of grasps that failed;
+        grasps within 1 cm of one are not chosen.
+        """
         method = resolve_planner(planner, obs)
         self._for(obs)
-        key = (object_id, policy, method)
+        key = (object_id, policy, method, exclude)
         if key in self._grasps:
             return self._grasps[key]
         if method == "image":
@@ -119,11 +134,25 @@ class GraspPlanner:
         o = gt.by_id(object_id)
         if policy == "parallel_jaw":
             grasps = self.database.parallel_jaw(o.mesh)
-            result = plan_parallel_jaw(grasps, o.pose, hm, object_id, spec=self.parallel_jaw_spec)
+            result = plan_parallel_jaw(
+                grasps,
+                o.pose,
+                hm,
+                object_id,
+                spec=self.parallel_jaw_spec,
+                exclude=np.asarray(exclude) if exclude else None,
+            )
         elif policy == "suction":
             grasps = self.database.suction(o.mesh)
             result = plan_suction(
-                grasps, o.pose, o.mass, hm, object_id, spec=self.suction_spec, seed=object_id
+                grasps,
+                o.pose,
+                o.mass,
+                hm,
+                object_id,
+                spec=self.suction_spec,
+                seed=object_id,
+                exclude=np.asarray(exclude) if exclude else None,
             )
         else:
             raise ValueError(f"unknown grasp policy {policy!r}")
@@ -137,12 +166,18 @@ class GraspPlanner:
         object_id: int,
         policies: tuple[str, ...] = GRASP_POLICIES,
         planner: str = "auto",
+        exclude: dict[str, tuple[tuple[float, float, float], ...]] | None = None,
     ) -> tuple[Action | None, str]:
-        """The better of the policies' grasps on one object (the paper's action selector)."""
+        """The better of the policies' grasps on one object (the paper's action selector).
+
+        ``exclude``: policy -> points of its grasps that failed (see :meth:`grasp`).
+        """
         best: Action | None = None
         reasons = []
         for policy in policies:
-            action, reason = self.grasp(obs, object_id, policy, planner)
+            action, reason = self.grasp(
+                obs, object_id, policy, planner, (exclude or {}).get(policy, ())
+            )
             if action is None:
                 reasons.append(f"{policy}: {reason}")
             elif best is None or action.quality > best.quality:
@@ -151,7 +186,10 @@ class GraspPlanner:
 
     # -- pushes ---------------------------------------------------------------------
     def push(
-        self, obs: Observation, mask: ObjectMask, center: str = "auto"
+        self,
+        obs: Observation,
+        mask: ObjectMask,
+        center: str = "auto",
     ) -> tuple[Push | None, str]:
         """The paper's push on one object: through its centre of mass towards the freest point.
 
@@ -161,9 +199,7 @@ class GraspPlanner:
         """
         hm = self.heightmap(obs)
         t0 = time.perf_counter()
-        if self._points is None:  # once per observation, not once per object pushed
-            self._points = deproject_depth(obs.depth, obs.K, obs.T_world_camera)
-        points = self._points[mask.mask]
+        points = self._world_points(obs)[mask.mask]
         points = points[np.isfinite(points).all(axis=1)]
         if len(points) == 0:
             return None, "no depth on the object's visible pixels"

@@ -333,6 +333,17 @@ class RayMesh:
         return t_first, f_first, t_last, f_last
 
 
+def near_any(P: np.ndarray, Q: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) bool: whether each point of ``P`` (N,3) lies within ``radius`` of a point of
+    ``Q`` (K,3)."""
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    Q = np.asarray(Q, dtype=float).reshape(-1, 3)
+    if len(P) == 0 or len(Q) == 0:
+        return np.zeros(len(P), dtype=bool)
+    d2 = ((P[:, None, :] - Q[None, :, :]) ** 2).sum(axis=2)
+    return (d2 <= radius * radius).any(axis=1)
+
+
 def greedy_dedupe(
     positions: np.ndarray,
     directions: np.ndarray,

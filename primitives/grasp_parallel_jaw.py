@@ -17,6 +17,7 @@ import numpy as np
 from primitives.geometry import (
     RayMesh,
     greedy_dedupe,
+    near_any,
     normalize,
     orthonormal_basis,
     perturb_directions,
@@ -237,6 +238,8 @@ def plan_parallel_jaw(
     max_axis_tilt: float = math.radians(20.0),
     margin: float = 0.003,
     max_floor_raise: float = 0.008,
+    exclude: np.ndarray | None = None,
+    exclude_radius: float = 0.01,
 ) -> tuple[ParallelJawGrasp | None, str]:
     """The best grasp of ``grasps`` that a vertically descending gripper can reach now.
 
@@ -254,6 +257,9 @@ def plan_parallel_jaw(
     (``tip_depth`` below the centre, along the approach), and the region between the
     fingers must be below the palm (``finger_length`` above the tips). Cells outside the
     map count as obstacles.
+
+    Grasps centred within ``exclude_radius`` of a world point of ``exclude`` (K,3) are not
+    chosen (grasps that failed before).
 
     Returns the best remaining grasp (world frame; ``width`` = the jaw opening; approach =
     straight down, made perpendicular to the axis) and "", or None and a reason.
@@ -315,6 +321,11 @@ def plan_parallel_jaw(
         if n_flat < M:
             msg += f"; {M - n_flat} more tilt more than {deg:.0f}°"
         return None, msg
+    if exclude is not None and len(exclude):
+        near = near_any(C, exclude, exclude_radius)
+        if not (ok & ~near).any():
+            return None, f"all {int(ok.sum())} collision-free grasps are where a grasp failed"
+        ok &= ~near
     k = int(np.flatnonzero(ok)[0])  # grasps are sorted by quality
     g = ParallelJawGrasp(
         object_id=int(object_id),

@@ -21,6 +21,7 @@ import numpy as np
 from primitives.geometry import (
     RayMesh,
     greedy_dedupe,
+    near_any,
     normalize,
     orthonormal_basis,
     perturb_directions,
@@ -293,6 +294,8 @@ def plan_suction(
     seed: int = 0,
     tool_offset: float = 0.005,
     margin: float = 0.003,
+    exclude: np.ndarray | None = None,
+    exclude_radius: float = 0.01,
 ) -> tuple[SuctionGrasp | None, str]:
     """The best suction grasp of ``grasps`` reachable now (the paper's suction policy).
 
@@ -305,7 +308,9 @@ def plan_suction(
     disc and side (sampled densely enough, see ``_tool_clear``) must be above the
     heightmap (cells outside the map are obstacles). Remaining grasps are ranked
     by :func:`suction_quality` (``mass`` kg, ``seed``), ties going to the contact nearest
-    the centre of mass. Returns the best one (world frame) and "", or None and a reason.
+    the centre of mass. Contacts within ``exclude_radius`` of a world point of
+    ``exclude`` (K,3) are not chosen (grasps that failed before). Returns the best one
+    (world frame) and "", or None and a reason.
     """
     M = len(grasps)
     if M == 0:
@@ -334,6 +339,11 @@ def plan_suction(
     sub = SuctionGraspSet(grasps.points[fidx], grasps.normals[fidx], grasps.planarity[fidx])
     q = suction_quality(sub, T, mass, spec, seed=seed)
     Pf = P[free]
+    if exclude is not None and len(exclude):
+        near = near_any(Pf, exclude, exclude_radius)
+        if near.all():
+            return None, f"all {len(Pf)} reachable suction grasps are where a grasp failed"
+        q = np.where(near, -np.inf, q)
     # best quality; among equals the contact nearest the centre of mass, then most planar
     k = int(np.lexsort((np.linalg.norm(Pf - T[:3, 3], axis=1), -q))[0])
     n_world = N[free][k]

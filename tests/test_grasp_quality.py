@@ -315,6 +315,29 @@ def test_plan_suction_rejects_covered_point(box_suction: SuctionGraspSet) -> Non
     assert none is None and why
 
 
+def test_planners_avoid_grasps_that_failed(
+    box_grasps: ParallelJawGraspSet, box_suction: SuctionGraspSet
+) -> None:
+    T = lying_box_pose()
+    alone = with_lying_box(bin_floor())
+    g, _ = plan_parallel_jaw(box_grasps, T, alone, object_id=7)
+    failed = np.array([g.center])
+    g2, _ = plan_parallel_jaw(box_grasps, T, alone, object_id=7, exclude=failed)
+    assert g2 is not None and np.linalg.norm(np.subtract(g2.center, g.center)) > 0.01
+    assert g2.quality <= g.quality
+    # excluding everywhere leaves nothing, with a reason that says so
+    everywhere = np.array([[x, 0.0, 0.015] for x in np.linspace(-0.05, 0.05, 21)])
+    none, why = plan_parallel_jaw(box_grasps, T, alone, 7, exclude=everywhere, exclude_radius=0.03)
+    assert none is None and "failed" in why
+    s, _ = plan_suction(box_suction, T, 0.1, alone, object_id=4)
+    s2, _ = plan_suction(box_suction, T, 0.1, alone, object_id=4, exclude=np.array([s.point]))
+    assert s2 is not None and np.linalg.norm(np.subtract(s2.point, s.point)) > 0.01
+    none, why = plan_suction(box_suction, T, 0.1, alone, 4, exclude=everywhere, exclude_radius=0.05)
+    assert none is None and "failed" in why
+    # nothing excluded: the same plan as without the argument
+    assert plan_suction(box_suction, T, 0.1, alone, 4, exclude=np.zeros((0, 3)))[0] == s
+
+
 # -- the grasp database ----------------------------------------------------------------------
 
 

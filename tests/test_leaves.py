@@ -229,3 +229,31 @@ def test_skip_failed_passes_over_the_object_whose_grasp_just_failed(
     episode_state.steps[-1] = StepRecord("suction", first, 0.5, "lifted", 1.0, False)
     again = make("plan_grasp", backend, planner, threshold=0.0, skip_failed=True)
     assert tick(again) == S.SUCCESS and BB.get("/action").object_id == first
+
+
+def test_avoid_failed_plans_elsewhere_on_the_object(backend, planner, episode_state):
+    from bt_search.state import StepRecord
+
+    heap = backend.generate_heap(5, seed=11)
+    backend.reset(heap)
+    for name in ["observe", "segment", "recognize_target", "rank_objects"]:
+        tick(make(name, backend, planner))
+    assert tick(make("plan_grasp", backend, planner, threshold=0.0)) == S.SUCCESS
+    g = BB.get("/action")
+    where = np.array(getattr(g, "center", None) or g.point)
+    episode_state.steps.append(
+        StepRecord(g.primitive, g.object_id, g.quality, "nothing", 0.0, False, action=g)
+    )
+    avoiding = make("plan_grasp", backend, planner, threshold=0.0, avoid_failed=True)
+    assert tick(avoiding) == S.SUCCESS
+    g2 = BB.get("/action")
+    if g2.object_id == g.object_id and g2.primitive == g.primitive:
+        where2 = np.array(getattr(g2, "center", None) or g2.point)
+        assert np.linalg.norm(where2 - where) > 0.01
+    assert g2 != g
+    # a lift is not a failure: nothing is avoided after it
+    episode_state.steps[-1] = StepRecord(
+        g.primitive, g.object_id, g.quality, "lifted", 1.0, False, action=g
+    )
+    again = make("plan_grasp", backend, planner, threshold=0.0, avoid_failed=True)
+    assert tick(again) == S.SUCCESS and BB.get("/action") == g

@@ -1,5 +1,5 @@
 name: singulate_first
-description: "Ours: grasp the target when possible (not twice in a row after a failure); if it is seen but cannot be grasped, push it once into free space; else remove what lies on it, largest first while it is hidden"
+description: "Ours: grasp the target when possible (never the same failing grasp twice); if it is seen but cannot be grasped, push it once into free space; else remove what lies on it, largest first while it is hidden; give up only when no grasp at all is left"
 params:
   t_thresh: 0.15      # grasp threshold for the target (paper, sim)
   t_high: 0.30        # grasp threshold for every other object
@@ -24,15 +24,16 @@ root:
             - selector:
                 name: choose
                 children:
-                  - plan_grasp: {name: grasp target, objects: target, threshold: $t_thresh, skip_failed: true}
+                  - plan_grasp: {name: grasp target, objects: target, threshold: $t_thresh, avoid_failed: true}
                   - sequence:
                       name: singulate target
                       children:
                         - target_visible
                         - push_streak_below: {max: $singulate_pushes}
                         - plan_push: {objects: target, center: visible}
-                  - plan_grasp: {name: clear occluders, objects: others, threshold: $t_high, skip_failed: true}
+                  - plan_grasp: {name: clear occluders, objects: others, threshold: $t_high, avoid_failed: true}
                   - sequence:
                       name: push anything
                       children: [push_streak_below: {max: $push_limit}, plan_push: {center: visible}]
+                  - plan_grasp: {name: last resort, threshold: 0.0, avoid_failed: true}
             - execute

@@ -29,8 +29,10 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
     recognised target (t_thresh), ``threshold`` for every other object (t_thresh without
     pushing, t_high with). With ``skip_failed`` an object whose grasp failed in the
     previous timestep is passed over once (the paper's policies have no memory and plan
-    the same failing grasp again). SUCCESS: ``action`` holds the grasp. FAILURE: no object
-    on the list has a qualifying grasp (failure mode ``no_action``); the message says why.
+    the same failing grasp again); with ``avoid_failed`` no grasp is planned within 1 cm of
+    one that failed on the same object earlier in the episode. SUCCESS: ``action`` holds
+    the grasp. FAILURE: no object on the list has a qualifying grasp (failure mode
+    ``no_action``); the message says why.
     """
 
     ARGS = (
@@ -65,6 +67,12 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
             False,
             "pass over an object whose grasp failed in the previous timestep",
         ),
+        Arg(
+            "avoid_failed",
+            bool,
+            False,
+            "do not plan a grasp again within 1 cm of one that failed on the object",
+        ),
     )
     READS = ("episode", "observation", "priority", "target_id")
     WRITES = ("action",)
@@ -84,7 +92,8 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         for object_id in candidates:
             if object_id == skipped:
                 continue
-            grasp, _ = planner.best_grasp(obs, object_id, policies, self.args["planner"])
+            avoid = self._failed_grasps(object_id) if self.args["avoid_failed"] else None
+            grasp, _ = planner.best_grasp(obs, object_id, policies, self.args["planner"], avoid)
             if grasp is None:
                 continue
             t = t_target if object_id == target else t_other
@@ -109,6 +118,19 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         if skipped in candidates:
             self.feedback_message += f" (object {skipped} passed over: its grasp just failed)"
         return Status.FAILURE
+
+    def _failed_grasps(self, object_id: int) -> dict[str, tuple[tuple[float, float, float], ...]]:
+        """Where this episode's failed grasps on ``object_id`` were (world points, by
+        primitive): jaw centres and suction contacts as commanded."""
+        out: dict[str, list] = {}
+        for s in self.bb.episode.steps:
+            if s.object != object_id or s.primitive == "push" or s.outcome == "lifted":
+                continue
+            a = s.action
+            point = getattr(a, "center", None) or getattr(a, "point", None)
+            if point is not None:
+                out.setdefault(s.primitive, []).append(tuple(map(float, point)))
+        return {k: tuple(v) for k, v in out.items()}
 
     def _just_failed(self) -> int | None:
         """The object of the previous timestep's grasp if it did not lift anything."""
