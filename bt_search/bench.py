@@ -17,7 +17,6 @@ the run.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -30,6 +29,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from bt_search.workers import ONE_THREAD, one_thread_env
 
 RESULTS = "results.jsonl"
 BACKEND = "pybullet"
@@ -280,23 +281,6 @@ def _ray_task(unit: list[dict], overrides: list[str]) -> list[dict]:
 
 # -- parent side ----------------------------------------------------------------------------
 # one process per core: keep numeric libraries in each worker to one thread
-_ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-
-
-@contextlib.contextmanager
-def _worker_env() -> Iterator[None]:
-    saved = {k: os.environ.get(k) for k in _ONE_THREAD}
-    os.environ.update({k: os.environ.get(k) or v for k, v in _ONE_THREAD.items()})
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def _lost(unit: list[dict], why: str) -> Iterator[dict]:
     """Error records for every item of a unit whose worker died."""
     for item in unit:
@@ -306,7 +290,7 @@ def _lost(unit: list[dict], why: str) -> Iterator[dict]:
 def _pool_results(units: list[list[dict]], workers: int, overrides: list[str]) -> Iterator[dict]:
     ctx = mp.get_context("spawn")  # children read os.environ at start (forkserver may not)
     with (
-        _worker_env(),
+        one_thread_env(),
         ProcessPoolExecutor(
             max_workers=min(workers, len(units)),
             mp_context=ctx,
@@ -362,7 +346,7 @@ def _ray_results(
         import ray
     except ImportError:
         raise UsageError("--ray needs the 'ray' package: pip install ray") from None
-    env = {"env_vars": dict(_ONE_THREAD)}
+    env = {"env_vars": dict(ONE_THREAD)}
     started = not ray.is_initialized()
     try:
         if address == "local":

@@ -33,6 +33,7 @@ from typing import IO, Any
 import numpy as np
 
 from backends.pybullet.heaps import Heap
+from bt_search.workers import one_thread_env
 
 FORMAT = "bt_search.heaps"
 VERSION = 1
@@ -123,12 +124,15 @@ def generate_heaps(
     if not isinstance(name, str):
         raise ValueError("parallel heap generation needs a backend with a registered name")
     first = backend.generate_heap(*jobs[0])  # a bad size fails here, before any process
-    with ProcessPoolExecutor(
-        max_workers=min(workers, count - 1),
-        mp_context=mp.get_context("spawn"),
-        initializer=_gen_init,
-        initargs=(name,),
-    ) as pool:
+    with (
+        one_thread_env(),
+        ProcessPoolExecutor(
+            max_workers=min(workers, count - 1),
+            mp_context=mp.get_context("spawn"),
+            initializer=_gen_init,
+            initargs=(name,),
+        ) as pool,
+    ):
         bar["initial"] = 1
         return [first, *tqdm(pool.map(_gen_one, jobs[1:], chunksize=4), **bar)]
 
