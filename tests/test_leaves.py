@@ -45,6 +45,7 @@ def test_every_standard_leaf_is_registered():
         "execute",
         "target_extracted",
         "target_visible",
+        "target_uncovered",
         "target_in_bin",
         "within_step_limit",
         "push_streak_below",
@@ -257,3 +258,41 @@ def test_avoid_failed_plans_elsewhere_on_the_object(backend, planner, episode_st
     )
     again = make("plan_grasp", backend, planner, threshold=0.0, avoid_failed=True)
     assert tick(again) == S.SUCCESS and BB.get("/action") == g
+
+
+def test_target_uncovered_only_when_nothing_lies_on_the_target(episode_state):
+    from primitives.types import ObjectMask, Observation
+
+    depth = np.full((60, 80), 0.76, np.float32)
+    target = np.zeros((60, 80), bool)
+    target[20:40, 10:50] = True
+    depth[target] = 0.75
+    on_top = np.zeros_like(target)
+    on_top[15:45, 48:60] = True  # across the target's right end, nearer the camera
+    beside = np.zeros_like(target)
+    beside[50:58, 10:30] = True  # elsewhere, also high
+    depth[beside] = 0.70
+    obs = Observation(
+        rgb=np.zeros((60, 80, 3), np.uint8), depth=depth, K=np.eye(3), T_world_camera=np.eye(4)
+    )
+    BB.set("/observation", obs)
+    BB.set("/target_id", 0)
+    leaf = make("target_uncovered")
+    covered = depth.copy()
+    covered[on_top] = 0.72
+    BB.set("/observation", Observation(obs.rgb, covered, obs.K, obs.T_world_camera))
+    BB.set(
+        "/masks",
+        tuple(ObjectMask.from_mask(i, m) for i, m in enumerate([target & ~on_top, on_top, beside])),
+    )
+    assert tick(leaf) == S.FAILURE and "1" in leaf.feedback_message
+    # the same object lying lower than the target (the target rests on it) does not cover it
+    below = depth.copy()
+    below[on_top] = 0.78
+    BB.set("/observation", Observation(obs.rgb, below, obs.K, obs.T_world_camera))
+    BB.set(
+        "/masks", tuple(ObjectMask.from_mask(i, m) for i, m in enumerate([target, on_top, beside]))
+    )
+    assert tick(leaf) == S.SUCCESS
+    BB.set("/target_id", None)  # not seen: nothing to say about what covers it
+    assert tick(leaf) == S.FAILURE

@@ -1,5 +1,5 @@
 name: singulate_first
-description: "Ours: grasp the target when possible (never the same failing grasp twice); if it is seen but cannot be grasped, push it once into free space; else remove what lies on it, largest first while it is hidden; give up only when no grasp at all is left"
+description: "Ours: grasp the target when possible (never the same failing grasp twice); remove what lies on it; once nothing does and it still cannot be grasped, push it once into free space; else go on largest first; give up only when no grasp at all is left"
 params:
   t_thresh: 0.15      # grasp threshold for the target (paper, sim)
   t_high: 0.30        # grasp threshold for every other object
@@ -28,7 +28,7 @@ root:
                   - sequence:
                       name: singulate target
                       children:
-                        - target_visible
+                        - target_uncovered
                         - push_streak_below: {max: $singulate_pushes}
                         - plan_push: {objects: target, center: visible}
                   - plan_grasp: {name: clear occluders, objects: others, threshold: $t_high, avoid_failed: true}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import py_trees
 
 from bt_search.leaf import Arg, Leaf
+from bt_search.leaves.ranking import occluder_scores
 
 Status = py_trees.common.Status
 
@@ -46,6 +47,30 @@ class TargetVisible(Leaf, leaf_name="target_visible"):
         target = self.bb.target_id
         self.feedback_message = f"target is object {target}" if target is not None else "hidden"
         return Status.SUCCESS if target is not None else Status.FAILURE
+
+
+class TargetUncovered(Leaf, leaf_name="target_uncovered"):
+    """SUCCESS if the target is seen and no visible object lies on it, else FAILURE.
+
+    "Lies on it" is what ``rank_objects: {order: occluders_first}`` ranks first: another
+    object's pixels border the target's visible mask and are nearer the camera there
+    (:func:`~bt_search.leaves.ranking.occluder_scores`; masks and depth only).
+    """
+
+    READS = ("observation", "masks", "target_id")
+
+    def update(self) -> Status:
+        masks = list(self.bb.masks)
+        target = next((m for m in masks if m.id == self.bb.target_id), None)
+        if target is None:
+            self.feedback_message = "the target is not seen"
+            return Status.FAILURE
+        on_top = occluder_scores(masks, target.mask, self.bb.observation.depth)
+        if on_top:
+            self.feedback_message = "on the target: " + " ".join(map(str, sorted(on_top)))
+            return Status.FAILURE
+        self.feedback_message = "nothing lies on the target"
+        return Status.SUCCESS
 
 
 class WithinStepLimit(Leaf, leaf_name="within_step_limit"):
