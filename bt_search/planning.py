@@ -186,10 +186,7 @@ class GraspPlanner:
 
     # -- pushes ---------------------------------------------------------------------
     def push(
-        self,
-        obs: Observation,
-        mask: ObjectMask,
-        center: str = "auto",
+        self, obs: Observation, mask: ObjectMask, center: str = "auto"
     ) -> tuple[Push | None, str]:
         """The paper's push on one object: through its centre of mass towards the freest point.
 

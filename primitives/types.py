@@ -152,7 +152,7 @@ class ObjectMask:
     @staticmethod
     def from_mask(object_id: int, mask: np.ndarray, score: float = 0.0) -> ObjectMask:
         # pixel counts per column and per row: integer sums, so the centroid is the exact
-        # mean of the pixel coordinates (as np.nonzero(mask) would give, ~5x slower)
+        # mean of the pixel coordinates (as np.nonzero(mask) gives, at half the cost)
         m = np.asarray(mask, dtype=bool)
         cols = np.count_nonzero(m, axis=0)
         n = int(cols.sum())

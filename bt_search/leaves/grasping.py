@@ -22,6 +22,11 @@ def select_objects(priority: tuple[int, ...], target: int | None, which: str) ->
 Status = py_trees.common.Status
 
 
+def _failed_grasp(step) -> bool:
+    """Whether an executed step was a grasp that did not lift its object."""
+    return step.primitive != "push" and step.outcome != "lifted"
+
+
 class PlanGrasp(Leaf, leaf_name="plan_grasp"):
     """Walk the priority list; on each object take the better of the grasp policies.
 
@@ -124,7 +129,7 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         primitive): jaw centres and suction contacts as commanded."""
         out: dict[str, list] = {}
         for s in self.bb.episode.steps:
-            if s.object != object_id or s.primitive == "push" or s.outcome == "lifted":
+            if s.object != object_id or not _failed_grasp(s):
                 continue
             a = s.action
             point = getattr(a, "center", None) or getattr(a, "point", None)
@@ -135,6 +140,6 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
     def _just_failed(self) -> int | None:
         """The object of the previous timestep's grasp if it did not lift anything."""
         steps = self.bb.episode.steps
-        if steps and steps[-1].primitive != "push" and steps[-1].outcome != "lifted":
+        if steps and _failed_grasp(steps[-1]):
             return steps[-1].object
         return None
