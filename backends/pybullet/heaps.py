@@ -109,10 +109,12 @@ class HeapConfig:
     each object's planar offset from the heap centre; both clipped so the object starts
     inside the bin. ``drop_height``: height of the dropped object's centre above the floor
     (raised when the heap has grown taller than that); the contact-free part of the fall is
-    not stepped but computed (see ``_drop``). After each drop, step until all objects are
-    nearly at rest, slower than ``drop_rest_speed`` (at most ``drop_max_steps``; 5 cm/s
-    rather than 2 saves ~15% of the steps of a heap); after the last one, until they are
-    at the world's rest speed (at most ``final_max_steps``).
+    not stepped but computed (see ``_drop``). The objects are poured one by one: the next
+    is dropped ``drop_max_steps`` steps (0.1 s) after the last, or sooner once all objects
+    are slower than ``drop_rest_speed``; after the last one, everything is stepped until
+    it is at the world's rest speed (at most ``final_max_steps``). Waiting for rest after
+    every drop (~115 steps a drop) made heaps of the same height, spread and target
+    visibility at 3.3x the steps (measured on 40 heaps of 15; see the README).
     Objects that end outside the bin are dropped again up to ``max_redrops`` times; after
     that the heap is resampled (up to ``max_attempts`` times).
     """
@@ -122,7 +124,7 @@ class HeapConfig:
     drop_height: float = 0.25
     drop_clearance: float = 0.01
     drop_rest_speed: float = 0.05
-    drop_max_steps: int = 360
+    drop_max_steps: int = 24
     final_max_steps: int = 720
     max_redrops: int = 3
     max_attempts: int = 5

@@ -266,6 +266,41 @@ def _others_touching(world: World, body: int) -> bool:
     return any(pt[2] in objs for pt in p.getContactPoints(bodyA=body, physicsClientId=c))
 
 
+_TOUCH_DISTANCE = 0.001
+"""Bodies nearer than this (m) touch."""
+
+
+def _way_up_clear(world: World, object_id: int, rise: float) -> bool:
+    """Whether object ``object_id`` touches no other object and no other object is in the
+    way of a straight rise by ``rise`` metres (the volume its hull sweeps, itself a convex
+    hull, against every other object's collision shape). The bin's walls are vertical and
+    cannot be in the way of a rise."""
+    c = world.client
+    body = world.bodies[object_id]
+    objs = set(world.bodies.values()) - {body}
+    # contact manifolds keep points up to Bullet's breaking threshold (2 cm) apart
+    for pt in p.getContactPoints(bodyA=body, physicsClientId=c):
+        if pt[2] in objs and pt[8] < _TOUCH_DISTANCE:
+            return False
+    lo, hi = p.getAABB(body, physicsClientId=c)
+    column_hi = (hi[0], hi[1], hi[2] + rise)
+    near = {b for b, _ in p.getOverlappingObjects(lo, column_hi, physicsClientId=c) or ()}
+    near &= objs
+    if not near:
+        return True
+    v = world.vertices_world(object_id)
+    swept = np.vstack([v, v + (0.0, 0.0, rise)])
+    col = p.createCollisionShape(p.GEOM_MESH, vertices=swept.tolist(), physicsClientId=c)
+    probe = p.createMultiBody(0.0, col, -1, (0.0, 0.0, 0.0), physicsClientId=c)
+    try:
+        return not any(
+            p.getClosestPoints(probe, other, _TOUCH_DISTANCE, physicsClientId=c)
+            for other in sorted(near)
+        )
+    finally:
+        p.removeBody(probe, physicsClientId=c)
+
+
 def _lift(
     world: World, object_id: int, max_force: float, cfg: RolloutConfig
 ) -> tuple[bool, str, int]:
@@ -302,6 +337,13 @@ def _lift(
         if bottom > rim + cfg.lift_clearance and (
             at_top or (steps % 4 == 0 and not _others_touching(world, body))
         ):
+            lifted = True
+            break
+        if steps % 4 == 0 and _way_up_clear(world, object_id, rim + cfg.lift_clearance - bottom):
+            # The rest of the lift is a rise through empty space that nothing else takes
+            # part in: it is not stepped (the heap's settling continues in _finish), only
+            # its time is counted.
+            world.sim_time += (rim + cfg.lift_clearance - bottom) / cfg.lift_speed
             lifted = True
             break
         steps_at_top += at_top

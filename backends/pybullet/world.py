@@ -22,6 +22,9 @@ BIN_COLOR = (0.12, 0.12, 0.14, 1.0)
 GROUND_COLOR = (0.45, 0.45, 0.42, 1.0)
 _OUT_OF_VIEW = (1.0e4, 1.0e4, 0.0)
 """Where the static visuals go while the objects are rendered alone (far to the side)."""
+_SLAB_DEPTH = 0.05
+"""Depth (m) of the ground slab's top below the bin floor's top (the ground is drawn at the
+floor's underside)."""
 _BACKGROUNDS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 """(bin, camera key) -> raw rendering (rgb, z-buffer, seg) of the empty bin; see render."""
 
@@ -36,9 +39,13 @@ class PhysicsConfig:
     and a heap reset from its resting poses drifts by 1-2 mm over a second (the same as at
     50 iterations). Rolling and spinning friction of 1 mm (Bullet's torque-per-normal-force
     lengths) stand for the rolling resistance of real household objects, without which
-    cylinders and capsules roll for seconds.
+    cylinders and capsules roll for seconds. Friction is Bullet's pyramid (two orthogonal
+    directions, each limited to mu N; up to sqrt(2) mu N along their diagonal) unless
+    ``cone_friction``: the cone costs ~10% more a step (measured on heaps of 15).
     A body is at rest when its linear speed is below ``rest_speed`` (m/s) and its angular
-    speed below ``rest_angular_speed`` (rad/s); speeds are read every ``rest_check_every``
+    speed below ``rest_angular_speed`` (rad/s): both ~1 cm/s at the surface of a typical
+    8 cm object (0.1 rad/s, 4 mm/s there, kept rocking heaps settling for 26% more steps an
+    action, measured on 40 heaps of 20); speeds are read every ``rest_check_every``
     steps: reading 15 speeds costs ~0.05 ms against ~0.4 ms a step, so every 4 steps
     (rather than 8) stops a settle ~2 steps sooner on average for ~1% more time.
     """
@@ -51,10 +58,11 @@ class PhysicsConfig:
     bin_friction: float = 0.5
     rolling_friction: float = 1e-3
     spinning_friction: float = 0.0
+    cone_friction: bool = False
     linear_damping: float = 0.04
     angular_damping: float = 0.04
     rest_speed: float = 0.01
-    rest_angular_speed: float = 0.1
+    rest_angular_speed: float = 0.25
     rest_check_every: int = 4
 
 
@@ -94,6 +102,7 @@ class World:
             solverResidualThreshold=cfg.solver_residual,
             numSubSteps=0,
             deterministicOverlappingPairs=1,
+            enableConeFriction=int(cfg.cone_friction),
             physicsClientId=c,
         )
         p.setGravity(0.0, 0.0, cfg.gravity, physicsClientId=c)
@@ -106,8 +115,8 @@ class World:
         cx, cy, z0 = b.center
         hx, hy = b.inner_size[0] / 2, b.inner_size[1] / 2
         t, h = b.wall_thickness, b.wall_height
-        # Collision: a large ground slab whose top is level with the underside of the bin
-        # floor, the bin floor (top at z0) and four walls standing on it, all undrawn. The
+        # Collision: a large ground slab under the bin, the bin floor (top at z0) and four
+        # walls standing on it, all undrawn. The
         # visuals are separate visual-only bodies so that every pixel is rasterised about
         # once (TinyRenderer costs ~0.2 us per covered pixel per triangle and culls
         # nothing): the ground is a frame of quads around the bin, the floor a quad, the
@@ -115,10 +124,15 @@ class World:
         # the objects alone, which is composited over a cached rendering of this static
         # scene (see :meth:`render`).
         g = z0 - t
-        self._static_box((1.5, 1.5, 0.01), (cx, cy, g - 0.01))
-        # the floor's collision box reaches 4 cm down into the ground slab, so that objects
-        # pressed by a heap cannot tunnel through a thin floor
-        self.floor_body = self._static_box((hx + t, hy + t, 0.02), (cx, cy, z0 - 0.02))
+        # The ground slab, which only catches objects that leave the bin, lies 5 cm below
+        # the floor's top: Bullet pads every bounding box by its 2 cm contact threshold, and
+        # a slab level with the floor's underside would be a collision pair of every object
+        # on the floor (~4% of a step). The floor's collision box is 5 cm thick down to it,
+        # so that objects pressed by a heap cannot tunnel through a thin floor.
+        self._static_box((1.5, 1.5, 0.01), (cx, cy, z0 - _SLAB_DEPTH - 0.01))
+        self.floor_body = self._static_box(
+            (hx + t, hy + t, _SLAB_DEPTH / 2), (cx, cy, z0 - _SLAB_DEPTH / 2)
+        )
         walls = [
             ((t / 2, hy + t, h / 2), (cx + hx + t / 2, cy, z0 + h / 2)),
             ((t / 2, hy + t, h / 2), (cx - hx - t / 2, cy, z0 + h / 2)),
