@@ -9,7 +9,7 @@ import pytest
 
 from backends import get_backend
 from backends.base import Backend
-from backends.pybullet import Heap, PybulletBackend
+from backends.pybullet import Heap, PybulletBackend, rollouts
 from primitives.geometry import matrix_to_quat, project_points
 from primitives.types import ParallelJawGrasp, Push, SuctionGrasp
 
@@ -278,6 +278,44 @@ def test_suction_on_top_centre_lifts_and_on_a_corner_does_not_seal(pb: PybulletB
     pb.start(SuctionGrasp(0, tuple(edge), (0.0, 0.0, -1.0)))
     assert pb.poll().outcome == "nothing"
     assert pb.status().objects_in_bin == 1
+
+
+def test_the_lift_ends_once_the_way_up_is_clear(pb: PybulletBackend) -> None:
+    key = _pj_box(pb)
+    h = np.sort(pb.object_set.model(key).extents)
+    a = _pose(pb, key, (0.0, 0.0))
+    # box 1 above box 0 (placed, not settled): in the way of a rise longer than the gap
+    for gap, rise, clear in [(0.0005, 0.05, False), (0.02, 0.05, False), (0.02, 0.01, True)]:
+        b = a.copy()
+        b[2] += h[0] + gap
+        pb.make_heap([key, key], np.stack([a, b]), settle=False)
+        assert rollouts._way_up_clear(pb.world, 0, rise) is clear, (gap, rise)
+    # beside it, 3 cm apart: never in the way
+    b = a.copy()
+    b[0] += h[2] + 0.03
+    pb.make_heap([key, key], np.stack([a, b]), settle=False)
+    assert rollouts._way_up_clear(pb.world, 0, 0.3)
+
+
+def test_a_rise_through_empty_space_is_counted_not_stepped(
+    pb: PybulletBackend, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    key = _pj_box(pb)
+    _lone(pb, key)
+    V = _top_world(pb, 0)
+    c = pb.world.pose(0)[0]
+    cfg = pb.rollout_config
+    rise_s = (pb.bin.floor_z + pb.bin.wall_height + cfg.lift_clearance - V[:, 2].min()) / (
+        cfg.lift_speed
+    )
+    stepped = []
+    step = pb.world.step
+    monkeypatch.setattr(pb.world, "step", lambda n=1: (stepped.append(n), step(n)))
+    pb.start(SuctionGrasp(0, (c[0], c[1], V[:, 2].max()), (0.0, 0.0, -1.0)))
+    r = pb.poll()
+    assert r.outcome == "lifted", r.message
+    assert r.duration_s >= rise_s  # the robot's time includes the whole rise
+    assert sum(stepped) * pb.world.physics.timestep < rise_s / 2
 
 
 # ---- pushes -----------------------------------------------------------------------------
