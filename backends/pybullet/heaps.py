@@ -114,7 +114,7 @@ class HeapConfig:
     are slower than ``drop_rest_speed``; after the last one, everything is stepped until
     it is at the world's rest speed (at most ``final_max_steps``). Waiting for rest after
     every drop (~115 steps a drop) made heaps of the same height, spread and target
-    visibility at 3.3x the steps (measured on 40 heaps of 15; see the README).
+    visibility at 3.3x the steps (measured on 100 heaps of 15; see the README).
     Objects that end outside the bin are dropped again up to ``max_redrops`` times; after
     that the heap is resampled (up to ``max_attempts`` times).
     """

@@ -53,7 +53,9 @@ class RolloutConfig:
     its weight plus ``lift_extra_force`` (capped by the grip, 2 mu F) for parallel jaws,
     and to the vacuum force for suction; the constraint rises at ``lift_speed`` up to
     ``lift_height`` above the rim. The object is out once its lowest point is
-    ``lift_clearance`` above the rim with nothing resting on it (or at the top); if it
+    ``lift_clearance`` above the rim with nothing resting on it (or at the top), or
+    sooner, once nothing touches it and nothing is in its way up to there: the rest of
+    the rise is empty space, counted in the action's time but not stepped; if it
     lags its constraint by more than ``pinned_lag`` below the rim it is pinned, released
     and the grasp fails.
 
@@ -69,8 +71,8 @@ class RolloutConfig:
     the angular limit scaled alike: 0.5 rad/s), for at most ``settle_max_steps`` steps.
     That is twice the world's rest speeds, at which heaps are generated: the next look
     and the next action happen at the same instant of the simulation, so a heap still
-    creeping at 1-2 cm/s is seen where it is; on heaps of 20 the settle after taking an
-    object out then takes 30% fewer steps.
+    creeping at 1-2 cm/s is seen where it is; on heaps of 20 settles take 12% fewer steps
+    (30% fewer after taking one object out of a heap at rest).
     """
 
     position_noise: float = 0.0015

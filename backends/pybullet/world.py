@@ -41,7 +41,7 @@ class PhysicsConfig:
     lengths) stand for the rolling resistance of real household objects, without which
     cylinders and capsules roll for seconds. Friction is Bullet's pyramid (two orthogonal
     directions, each limited to mu N; up to sqrt(2) mu N along their diagonal) unless
-    ``cone_friction``: the cone costs ~10% more a step (measured on heaps of 15).
+    ``cone_friction``: the cone costs ~12% more a step (measured on heaps of 15).
     A body is at rest when its linear speed is below ``rest_speed`` (m/s) and its angular
     speed below ``rest_angular_speed`` (rad/s): both ~1 cm/s at the surface of a typical
     8 cm object (0.1 rad/s, 4 mm/s there, kept rocking heaps settling for 26% more steps an
@@ -116,9 +116,8 @@ class World:
         hx, hy = b.inner_size[0] / 2, b.inner_size[1] / 2
         t, h = b.wall_thickness, b.wall_height
         # Collision: a large ground slab under the bin, the bin floor (top at z0) and four
-        # walls standing on it, all undrawn. The
-        # visuals are separate visual-only bodies so that every pixel is rasterised about
-        # once (TinyRenderer costs ~0.2 us per covered pixel per triangle and culls
+        # walls standing on it, all undrawn. The visuals are separate visual-only bodies
+        # so that every pixel is rasterised about once (TinyRenderer costs ~0.2 us per covered pixel per triangle and culls
         # nothing): the ground is a frame of quads around the bin, the floor a quad, the
         # walls boxes. Being visual-only, they can be moved out of view for a rendering of
         # the objects alone, which is composited over a cached rendering of this static
