@@ -276,13 +276,22 @@ def _others_touching(world: World, body: int) -> bool:
 
 _TOUCH_DISTANCE = 0.001
 """Bodies nearer than this (m) touch."""
+_SWEEP_STEP = 0.004
+"""Spacing (m) of the heights at which a rise is checked (see _way_up_clear)."""
 
 
 def _way_up_clear(world: World, object_id: int, rise: float) -> bool:
     """Whether object ``object_id`` touches no other object and no other object is in the
-    way of a straight rise by ``rise`` metres (the volume its hull sweeps, itself a convex
-    hull, against every other object's collision shape). The bin's walls are vertical and
-    cannot be in the way of a rise."""
+    way of a straight rise by ``rise`` metres. The bin's walls are vertical and cannot be
+    in the way of a rise.
+
+    The rise is checked with the object's own collision shape at heights ``_SWEEP_STEP``
+    apart, each against every other object near the column it sweeps, counting anything
+    within half a step as in the way: every point of the swept volume is within that of
+    one of the copies, so nothing in the way is missed. (A new swept-hull shape per check
+    would be exact, but pybullet never frees a mesh shape: that grew a worker by ~200 KB
+    an episode.)
+    """
     c = world.client
     body = world.bodies[object_id]
     objs = set(world.bodies.values()) - {body}
@@ -296,17 +305,25 @@ def _way_up_clear(world: World, object_id: int, rise: float) -> bool:
     near &= objs
     if not near:
         return True
-    v = world.vertices_world(object_id)
-    swept = np.vstack([v, v + (0.0, 0.0, rise)])
-    col = p.createCollisionShape(p.GEOM_MESH, vertices=swept.tolist(), physicsClientId=c)
-    probe = p.createMultiBody(0.0, col, -1, (0.0, 0.0, 0.0), physicsClientId=c)
-    try:
-        return not any(
-            p.getClosestPoints(probe, other, _TOUCH_DISTANCE, physicsClientId=c)
-            for other in sorted(near)
-        )
-    finally:
-        p.removeBody(probe, physicsClientId=c)
+    shape = world.collision_shapes[object_id]
+    pos, orn = world.pose(object_id)
+    n = max(1, math.ceil(rise / _SWEEP_STEP))
+    reach = max(_TOUCH_DISTANCE, 0.5 * rise / n)
+    others = sorted(near)
+    for k in range(n + 1):
+        at = (float(pos[0]), float(pos[1]), float(pos[2] + rise * k / n))
+        for other in others:
+            if p.getClosestPoints(
+                bodyA=other,
+                bodyB=-1,
+                distance=reach,
+                collisionShapeB=shape,
+                collisionShapePositionB=at,
+                collisionShapeOrientationB=orn.tolist(),
+                physicsClientId=c,
+            ):
+                return False
+    return True
 
 
 def _lift(

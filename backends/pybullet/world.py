@@ -82,6 +82,7 @@ class World:
         self.client = p.connect(p.DIRECT)
         self.bodies: dict[int, int] = {}
         self.models: dict[int, ObjectModel] = {}
+        self.collision_shapes: dict[int, int] = {}
         self.static_bodies: list[int] = []
         self.static_visuals: list[int] = []
         self._shapes: dict[int, tuple[ObjectModel, tuple[list, list, list, list]]] = {}
@@ -108,6 +109,7 @@ class World:
         p.setGravity(0.0, 0.0, cfg.gravity, physicsClientId=c)
         self.bodies = {}
         self.models = {}
+        self.collision_shapes = {}
         self.static_bodies = []
         self.static_visuals = []
         self.sim_time = 0.0
@@ -117,11 +119,11 @@ class World:
         t, h = b.wall_thickness, b.wall_height
         # Collision: a large ground slab under the bin, the bin floor (top at z0) and four
         # walls standing on it, all undrawn. The visuals are separate visual-only bodies
-        # so that every pixel is rasterised about once (TinyRenderer costs ~0.2 us per covered pixel per triangle and culls
-        # nothing): the ground is a frame of quads around the bin, the floor a quad, the
-        # walls boxes. Being visual-only, they can be moved out of view for a rendering of
-        # the objects alone, which is composited over a cached rendering of this static
-        # scene (see :meth:`render`).
+        # so that every pixel is rasterised about once (TinyRenderer costs ~0.2 us per
+        # covered pixel per triangle and culls nothing): the ground is a frame of quads
+        # around the bin, the floor a quad, the walls boxes. Being visual-only, they can be
+        # moved out of view for a rendering of the objects alone, which is composited over
+        # a cached rendering of this static scene (see :meth:`render`).
         g = z0 - t
         # The ground slab, which only catches objects that leave the bin, lies 5 cm below
         # the floor's top: Bullet pads every bounding box by its 2 cm contact threshold, and
@@ -248,6 +250,7 @@ class World:
         )
         self.bodies[object_id] = body
         self.models[object_id] = model
+        self.collision_shapes[object_id] = col
         return body
 
     def _shape_lists(self, model: ObjectModel) -> tuple[list, list, list, list]:
@@ -275,6 +278,7 @@ class World:
         """Take object ``object_id`` out of the simulation."""
         body = self.bodies.pop(object_id)
         self.models.pop(object_id)
+        self.collision_shapes.pop(object_id)
         p.removeBody(body, physicsClientId=self.client)
 
     # ---- state ----------------------------------------------------------------------------
