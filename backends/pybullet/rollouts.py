@@ -268,10 +268,14 @@ def _describe_body(world: World, body: int | None) -> str:
 # ---- lifting ----------------------------------------------------------------------------
 
 
-def _others_touching(world: World, body: int) -> bool:
+def _others_touching(world: World, body: int, within: float = math.inf) -> bool:
+    """Whether another object has a contact point with ``body`` nearer than ``within`` (m;
+    contact manifolds keep points up to Bullet's breaking threshold, 2 cm, apart)."""
     c = world.client
     objs = set(world.bodies.values()) - {body}
-    return any(pt[2] in objs for pt in p.getContactPoints(bodyA=body, physicsClientId=c))
+    return any(
+        pt[2] in objs and pt[8] < within for pt in p.getContactPoints(bodyA=body, physicsClientId=c)
+    )
 
 
 _TOUCH_DISTANCE = 0.001
@@ -294,11 +298,9 @@ def _way_up_clear(world: World, object_id: int, rise: float) -> bool:
     """
     c = world.client
     body = world.bodies[object_id]
+    if _others_touching(world, body, _TOUCH_DISTANCE):
+        return False
     objs = set(world.bodies.values()) - {body}
-    # contact manifolds keep points up to Bullet's breaking threshold (2 cm) apart
-    for pt in p.getContactPoints(bodyA=body, physicsClientId=c):
-        if pt[2] in objs and pt[8] < _TOUCH_DISTANCE:
-            return False
     lo, hi = p.getAABB(body, physicsClientId=c)
     column_hi = (hi[0], hi[1], hi[2] + rise)
     near = {b for b, _ in p.getOverlappingObjects(lo, column_hi, physicsClientId=c) or ()}
@@ -364,11 +366,12 @@ def _lift(
         ):
             lifted = True
             break
-        if steps % 2 == 0 and _way_up_clear(world, object_id, rim + cfg.lift_clearance - bottom):
+        rise = rim + cfg.lift_clearance - bottom
+        if steps % 2 == 0 and _way_up_clear(world, object_id, rise):
             # The rest of the lift is a rise through empty space that nothing else takes
             # part in: it is not stepped (the heap's settling continues in _finish), only
             # its time is counted.
-            world.sim_time += (rim + cfg.lift_clearance - bottom) / cfg.lift_speed
+            world.sim_time += rise / cfg.lift_speed
             lifted = True
             break
         steps_at_top += at_top
