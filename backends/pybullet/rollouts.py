@@ -367,7 +367,7 @@ def _lift(
             lifted = True
             break
         rise = rim + cfg.lift_clearance - bottom
-        if steps % 2 == 0 and _way_up_clear(world, object_id, rise):
+        if rise > 0 and steps % 2 == 0 and _way_up_clear(world, object_id, rise):
             # The rest of the lift is a rise through empty space that nothing else takes
             # part in: it is not stepped (the heap's settling continues in _finish), only
             # its time is counted.
