@@ -309,11 +309,13 @@ def _way_up_clear(world: World, object_id: int, rise: float) -> bool:
         return True
     shape = world.collision_shapes[object_id]
     pos, orn = world.pose(object_id)
+    x, y = float(pos[0]), float(pos[1])
+    orientation = orn.tolist()
     n = max(1, math.ceil(rise / _SWEEP_STEP))
     reach = max(_TOUCH_DISTANCE, 0.5 * rise / n)
     others = sorted(near)
     for k in range(n + 1):
-        at = (float(pos[0]), float(pos[1]), float(pos[2] + rise * k / n))
+        at = (x, y, float(pos[2] + rise * k / n))
         for other in others:
             if p.getClosestPoints(
                 bodyA=other,
@@ -321,7 +323,7 @@ def _way_up_clear(world: World, object_id: int, rise: float) -> bool:
                 distance=reach,
                 collisionShapeB=shape,
                 collisionShapePositionB=at,
-                collisionShapeOrientationB=orn.tolist(),
+                collisionShapeOrientationB=orientation,
                 physicsClientId=c,
             ):
                 return False
