@@ -190,8 +190,8 @@ def _init_worker(overrides: list[str]) -> None:
     import warnings
 
     from backends import get_backend
-    from bt_search.cli import cache_dir
     from bt_search.planning import GraspPlanner
+    from primitives.cache import cache_dir
 
     warnings.simplefilter("ignore")
     logging.disable(logging.WARNING)

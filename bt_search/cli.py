@@ -14,17 +14,10 @@ from pathlib import Path
 
 from bt_search.errors import TreeError, UsageError
 from bt_search.state import SearchError
+from primitives.cache import cache_dir
 
 TREES_DIR = Path(__file__).resolve().parent.parent / "trees"
 EXIT_USAGE = 2
-
-
-def cache_dir() -> Path:
-    """Where precomputed grasps are kept between runs (``BT_SEARCH_CACHE`` overrides)."""
-    env = os.environ.get("BT_SEARCH_CACHE")
-    if env:
-        return Path(env)
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "bt_search"
 
 
 def int_arg(what: str, minimum: int | None = None):

@@ -91,7 +91,8 @@ def _gen_init(backend_name: str) -> None:
 
 
 def _gen_one(job: tuple[int, int]) -> Heap:
-    return _GEN["backend"].generate_heap(*job)
+    # a generation worker only sends heaps back: its backend need not be reset to each
+    return _GEN["backend"].generate_heap(*job, reset=False)
 
 
 def generate_heaps(

@@ -104,8 +104,23 @@ def rotation_about_axis(axis: object, angle: float) -> np.ndarray:
 def normalize(V: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     """Rows of ``V`` (..., 3) scaled to unit length (zero rows stay zero)."""
     V = np.asarray(V, dtype=float)
-    n = np.linalg.norm(V, axis=-1, keepdims=True)
+    if V.shape[-1:] == (3,):
+        # what np.linalg.norm computes (the squares summed in order), without its overhead
+        x, y, z = V[..., 0], V[..., 1], V[..., 2]
+        n = np.sqrt(x * x + y * y + z * z)[..., None]
+    else:
+        n = np.linalg.norm(V, axis=-1, keepdims=True)
     return V / np.maximum(n, eps)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross(a, b)`` of 3-vectors (..., 3), the same products and differences, at a
+    fraction of its overhead on small arrays."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def orthonormal_basis(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -116,8 +131,8 @@ def orthonormal_basis(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     use_x = np.abs(V[:, 0]) < 0.9
     helper[use_x, 0] = 1.0
     helper[~use_x, 1] = 1.0
-    T1 = normalize(np.cross(helper, V))
-    T2 = np.cross(V, T1)
+    T1 = normalize(cross(helper, V))
+    T2 = cross(V, T1)
     return T1, T2
 
 
@@ -162,20 +177,37 @@ def deproject_depth(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray
     Pixels whose depth is 0, negative or not finite give NaN.
     """
     depth = np.asarray(depth, dtype=float)
-    H, W = depth.shape
-    K = np.asarray(K, dtype=float)
-    fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
     z = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
-    v = np.arange(H, dtype=float)[:, None]
-    u = np.arange(W, dtype=float)[None, :]
-    yn = (v - cy) / fy
-    xn = (u - cx - skew * yn) / fx
-    Pc = np.empty((H, W, 3))
-    Pc[..., 0] = xn * z
-    Pc[..., 1] = yn * z
-    Pc[..., 2] = z
     T = np.asarray(T_world_camera, dtype=float)
-    return Pc @ T[:3, :3].T + T[:3, 3]
+    points = z[..., None] * _pixel_rays(depth.shape, np.asarray(K, dtype=float), T[:3, :3])
+    points += T[:3, 3]
+    return points
+
+
+_RAYS: dict[tuple, np.ndarray] = {}
+"""(image shape, K, R) -> pixel rays; a camera's rays are the same for every image."""
+
+
+def _pixel_rays(shape: tuple[int, int], K: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(H,W,3) world direction of each pixel's ray, scaled to unit depth (camera z = 1):
+    a pixel at depth z lies at ``z * ray`` from the camera centre."""
+    key = (shape, K.tobytes(), R.tobytes())
+    rays = _RAYS.get(key)
+    if rays is None:
+        H, W = shape
+        fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+        yn = (np.arange(H, dtype=float)[:, None] - cy) / fy
+        xn = (np.arange(W, dtype=float)[None, :] - cx - skew * yn) / fx
+        rc = np.empty((H, W, 3))
+        rc[..., 0] = xn
+        rc[..., 1] = yn
+        rc[..., 2] = 1.0
+        rays = rc @ R.T
+        rays.setflags(write=False)
+        if len(_RAYS) >= 8:
+            _RAYS.clear()
+        _RAYS[key] = rays
+    return rays
 
 
 # --------------------------------------------------------------------------------------

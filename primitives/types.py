@@ -151,17 +151,15 @@ class ObjectMask:
 
     @staticmethod
     def from_mask(object_id: int, mask: np.ndarray, score: float = 0.0) -> ObjectMask:
-        # pixel counts per column and per row: integer sums, so the centroid is the exact
-        # mean of the pixel coordinates (as np.nonzero(mask) gives, at half the cost)
+        # the centroid is the exact mean of the pixel coordinates: integer sums over the
+        # mask's pixels, found once (the cost grows with the object, not the image)
         m = np.asarray(mask, dtype=bool)
-        cols = np.count_nonzero(m, axis=0)
-        n = int(cols.sum())
+        idx = np.flatnonzero(m)
+        n = len(idx)
         if n == 0:
             return ObjectMask(object_id, mask, 0, (0.0, 0.0), float(score))
-        rows = np.count_nonzero(m, axis=1)
-        u = int(cols @ np.arange(len(cols)))
-        v = int(rows @ np.arange(len(rows)))
-        return ObjectMask(object_id, mask, n, (u / n, v / n), float(score))
+        v, u = np.divmod(idx, m.shape[1])
+        return ObjectMask(object_id, mask, n, (int(u.sum()) / n, int(v.sum()) / n), float(score))
 
 
 @dataclass(frozen=True)

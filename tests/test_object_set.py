@@ -89,3 +89,21 @@ def test_models_are_deterministic_and_memoised(object_set: ObjectSet) -> None:
 def test_unknown_model_is_a_clear_error(object_set: ObjectSet) -> None:
     with pytest.raises(KeyError, match="unknown object model"):
         object_set.model("random_urdfs/1234")
+
+
+def test_model_cache_gives_the_built_model_and_survives_a_corrupt_file(tmp_path) -> None:
+    keys = ("random_urdfs/042", "procedural/cone_005")
+    built = ObjectSet()
+    first = ObjectSet(cache_dir=tmp_path)
+    for k in keys:
+        first.model(k)
+    files = sorted(tmp_path.rglob("*.npz"))
+    assert len(files) == len(keys)
+    files[0].write_bytes(b"not a model")  # a corrupt entry is built again, not read
+    second = ObjectSet(cache_dir=tmp_path)
+    for k in keys:
+        a, b = built.model(k), second.model(k)
+        assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
+        assert np.array_equal(a.mesh.faces, b.mesh.faces)
+        assert (a.mass, a.inertia, a.color, a.split) == (b.mass, b.inertia, b.color, b.split)
+    assert np.load(files[0])["key"].item() in keys  # and rewritten

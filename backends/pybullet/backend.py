@@ -83,8 +83,9 @@ class PybulletBackend:
 
     # ---- heaps -------------------------------------------------------------------------
 
-    def generate_heap(self, n: int, seed: int) -> Heap:
-        """A new heap of ``n`` objects from ``seed`` (deterministic); the backend is reset to it.
+    def generate_heap(self, n: int, seed: int, reset: bool = True) -> Heap:
+        """A new heap of ``n`` objects from ``seed`` (deterministic); the backend is reset to it
+        (unless not ``reset``: when only the heap is wanted, as in a dataset's generation).
 
         Raises ValueError if ``n`` < 1 or larger than :attr:`max_heap_size`.
         """
@@ -102,7 +103,10 @@ class PybulletBackend:
             timers=self.timers,
         )
         self.timers["physics"] += time.perf_counter() - t0 - (self.timers["rendering"] - r0)
-        self.reset(heap)
+        if reset:
+            self.reset(heap)
+        else:
+            self.heap = None  # the world holds the heap as generated, not as a reset makes it
         return heap
 
     def make_heap(

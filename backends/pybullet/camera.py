@@ -102,6 +102,12 @@ class Camera:
 
     def render_raw(self, client: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """rgb (H,W,3) uint8, OpenGL z-buffer (H,W) in [0, 1] and seg (H,W) int32."""
+        rgba, zb, seg = self.render_rgba(client)
+        return cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB), zb, seg
+
+    def render_rgba(self, client: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """rgba (H,W,4) uint8, OpenGL z-buffer (H,W) float32 in [0, 1] and seg (H,W) int32:
+        the renderer's own buffers (new arrays on every call)."""
         _, _, rgba, zbuf, seg = p.getCameraImage(
             self.width,
             self.height,
@@ -113,10 +119,10 @@ class Camera:
             physicsClientId=client,
         )
         shape = (self.height, self.width)
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(shape + (4,))[:, :, :3].copy()
-        zb = np.asarray(zbuf).reshape(shape).copy()
-        seg = np.asarray(seg, dtype=np.int32).reshape(shape).copy()
-        return rgb, zb, seg
+        rgba = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(shape + (4,)))
+        zb = np.asarray(zbuf, dtype=np.float32).reshape(shape)
+        seg = np.asarray(seg, dtype=np.int32).reshape(shape)
+        return rgba, zb, seg
 
     def depth_from_zbuffer(self, zbuf: np.ndarray) -> np.ndarray:
         """(H,W) float32 metres along the optical axis from an OpenGL z-buffer."""

@@ -34,6 +34,7 @@ from typing import Literal
 import numpy as np
 import trimesh
 
+from primitives.cache import cache_dir
 from primitives.types import Mesh
 
 Split = Literal["train", "test"]
@@ -225,6 +226,64 @@ _FAMILIES: dict[str, Callable[[np.random.Generator], np.ndarray]] = {
 }
 
 
+def _model_cache_dir(root: Path) -> Path:
+    """``root/models/<tag>``: the tag changes with this module's source and with the
+    versions of the libraries that build a model, so a stale model is never read."""
+    from importlib.metadata import version
+
+    tag = (
+        Path(__file__).read_bytes()
+        + repr([version(d) for d in ("numpy", "scipy", "trimesh", "pybullet")]).encode()
+    )
+    return root / "models" / f"{zlib.crc32(tag):08x}"
+
+
+def _load_model(path: Path, key: str, split: Split) -> ObjectModel | None:
+    """The model cached at ``path``, or None (missing, corrupt or not ``key``'s)."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) != key:
+                return None
+            vertices = np.array(z["vertices"], dtype=np.float64)
+            faces = np.array(z["faces"], dtype=np.int64)
+            mass, i0, i1, i2, r, g, b, a = (float(x) for x in z["scalars"])
+    except Exception:  # corrupt / truncated / foreign file: build the model again
+        return None
+    if vertices.ndim != 2 or vertices.shape[1:] != (3,) or faces.ndim != 2:
+        return None
+    vertices.setflags(write=False)
+    faces.setflags(write=False)
+    return ObjectModel(
+        key=key,
+        mesh=Mesh(key=key, vertices=vertices, faces=faces),
+        mass=mass,
+        split=split,
+        color=(r, g, b, a),
+        inertia=(i0, i1, i2),
+    )
+
+
+def _store_model(path: Path, m: ObjectModel) -> None:
+    """Write ``m`` to ``path`` atomically (processes may write the same model at once);
+    a cache that cannot be written is skipped."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            np.savez(
+                f,
+                key=np.array(m.key),
+                vertices=m.mesh.vertices,
+                faces=m.mesh.faces,
+                scalars=np.array([m.mass, *m.inertia, *m.color], dtype=np.float64),
+            )
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 def random_urdfs_dir() -> Path | None:
     """``pybullet_data/random_urdfs`` if pybullet_data is installed, else None."""
     try:
@@ -239,7 +298,10 @@ class ObjectSet:
     """The model set: keys are listed at once, meshes are built on first use and memoised.
 
     ``keys(split)`` lists models; ``model(key)`` builds (or returns the memoised)
-    :class:`ObjectModel`; ``sample(n, rng, split)`` draws ``n`` distinct keys.
+    :class:`ObjectModel`; ``sample(n, rng, split)`` draws ``n`` distinct keys. With a
+    ``cache_dir``, built models are also kept there (one small file each, under a tag of
+    this module's source and the libraries that build them), so that a new process reads
+    a model (~0.3 ms) instead of building it (~10 ms: ~15 s for the whole set).
     """
 
     def __init__(
@@ -247,8 +309,10 @@ class ObjectSet:
         random_urdfs: Path | str | None = None,
         n_random_urdfs: int = N_RANDOM_URDFS,
         per_family: int = PER_FAMILY,
+        cache_dir: Path | str | None = None,
     ) -> None:
         self._urdf_dir = Path(random_urdfs) if random_urdfs is not None else random_urdfs_dir()
+        self._cache = _model_cache_dir(Path(cache_dir)) if cache_dir is not None else None
         keys: list[str] = []
         if self._urdf_dir is not None:
             for i in range(n_random_urdfs):
@@ -268,8 +332,9 @@ class ObjectSet:
     @staticmethod
     @functools.cache
     def default() -> ObjectSet:
-        """The full set (999 random_urdfs + 700 procedural), shared within a process."""
-        return ObjectSet()
+        """The full set (999 random_urdfs + 700 procedural), shared within a process, its
+        models cached in :func:`primitives.cache.cache_dir`."""
+        return ObjectSet(cache_dir=cache_dir())
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -304,12 +369,25 @@ class ObjectSet:
         return tuple(pool[int(i)] for i in idx)
 
     def model(self, key: str) -> ObjectModel:
-        """The model ``key``, built on first use (a few ms) and memoised."""
+        """The model ``key``, built on first use (or read from the cache) and memoised."""
         m = self._models.get(key)
         if m is None:
-            m = self._build(self._check(key))
+            self._check(key)
+            path = self._cache_path(key)
+            m = _load_model(path, key, self._split[key]) if path is not None else None
+            if m is None:
+                m = self._build(key)
+                if path is not None:
+                    _store_model(path, m)
             self._models[key] = m
         return m
+
+    def _cache_path(self, key: str) -> Path | None:
+        if self._cache is None:
+            return None
+        source = self._urdf_dir if key.startswith("random_urdfs/") else None
+        name = f"{key.replace('/', '.')}.{zlib.crc32(str(source).encode()):08x}.npz"
+        return self._cache / name
 
     def _check(self, key: str) -> str:
         if key not in self._split:

@@ -11,6 +11,7 @@ import contextlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pybullet as p
 
@@ -26,7 +27,13 @@ _SLAB_DEPTH = 0.05
 """Depth (m) of the ground slab's top below the bin floor's top (the ground is drawn at the
 floor's underside)."""
 _BACKGROUNDS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-"""(bin, camera key) -> raw rendering (rgb, z-buffer, seg) of the empty bin; see render."""
+"""(bin, camera key) -> raw rendering (rgba as 32-bit words, z-buffer, seg) of the empty bin;
+see render."""
+
+
+def _rgba_words(rgba: np.ndarray) -> np.ndarray:
+    """(H,W) uint32 view of a C-contiguous (H,W,4) uint8 image: one word per pixel."""
+    return rgba.view(np.uint32)[..., 0]
 
 
 @dataclass(frozen=True)
@@ -353,24 +360,27 @@ class World:
         if bg is None:
             empty = World(self.bin, self.physics)
             try:
-                bg = camera.render_raw(empty.client)
+                bg_rgba, bg_zb, bg_seg = camera.render_rgba(empty.client)
             finally:
                 empty.close()
+            bg = (_rgba_words(bg_rgba), bg_zb, bg_seg)
             _BACKGROUNDS[key] = bg
         c = self.client
         for body in self.static_visuals:
             p.resetBasePositionAndOrientation(body, _OUT_OF_VIEW, (0, 0, 0, 1), physicsClientId=c)
         try:
-            rgb, zb, seg = camera.render_raw(c)
+            rgba, zb, seg = camera.render_rgba(c)
         finally:
             for body in self.static_visuals:
                 p.resetBasePositionAndOrientation(body, (0, 0, 0), (0, 0, 0, 1), physicsClientId=c)
-        bg_rgb, bg_zb, bg_seg = bg
+        bg_words, bg_zb, bg_seg = bg
         back = zb >= bg_zb
         back |= seg < 0
-        np.copyto(rgb, bg_rgb, where=back[:, :, None])
-        np.copyto(zb, bg_zb, where=back)
-        np.copyto(seg, bg_seg, where=back)
+        # a pixel's four colour bytes as one 32-bit word: one select per pixel, not three
+        words = np.where(back, bg_words, _rgba_words(rgba))
+        rgb = cv2.cvtColor(words.view(np.uint8).reshape(rgba.shape), cv2.COLOR_RGBA2RGB)
+        zb = np.where(back, bg_zb, zb)
+        seg = np.where(back, bg_seg, seg)
         return rgb, camera.depth_from_zbuffer(zb), seg
 
     # ---- stepping -------------------------------------------------------------------------
