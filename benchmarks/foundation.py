@@ -23,10 +23,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from backends import get_backend  # noqa: E402
-from primitives.cache import cache_dir  # noqa: E402
 from bt_search.episode import run_episode  # noqa: E402
 from bt_search.loader import load_tree  # noqa: E402
 from bt_search.planning import GraspPlanner  # noqa: E402
+from primitives.cache import cache_dir  # noqa: E402
 
 
 def main() -> None:

@@ -297,19 +297,34 @@ def plan_parallel_jaw(
     raise_ok = (rise <= max_floor_raise) & below_contacts
     half_finger = np.array([spec.finger_thickness / 2, spec.finger_width / 2]) + margin
     # a rigid finger descending vertically hits the top surface iff some point of it ends
-    # below the heightmap there: check sections from the tip up the (possibly tilted) finger
+    # below the heightmap there: check sections from the tip up the (possibly tilted) finger.
+    # Each check looks only at the grasps still clear (most fail at the tips already); a
+    # grasp's verdict does not depend on the other grasps in the query. At the tips, a
+    # coarse look (a lower bound of the highest surface) first culls the grasps certainly
+    # blocked.
     finger_ok = raise_ok.copy()
-    for frac in (0.0, 0.33, 0.67, 1.0):
-        pts = tips - app2 * (frac * spec.finger_length)
-        top = heightmap.max_in_boxes(pts[:, :2], half_finger, np.tile(yaw, 2))
-        finger_ok &= (top + margin < pts[:, 2]).reshape(2, m).all(axis=0)
+    for frac, coarse in ((0.0, True), (0.0, False), (0.33, False), (0.67, False), (1.0, False)):
+        live = np.flatnonzero(finger_ok)
+        if len(live) == 0:
+            break
+        rows = np.concatenate([live, live + m])  # both fingers of each live grasp
+        pts = tips[rows] - app2[rows] * (frac * spec.finger_length)
+        top = heightmap.max_in_boxes(pts[:, :2], half_finger, np.tile(yaw[live], 2), coarse=coarse)
+        finger_ok[live] = (top + margin < pts[:, 2]).reshape(2, -1).all(axis=0)
     palm_z = C[:, 2] + approach[:, 2] * (spec.tip_depth - spec.finger_length)
     gap_half = np.stack(
         [np.maximum(opening / 2 * np.cos(tilt[idx]), 1e-4), np.full(m, spec.finger_width / 2)],
         axis=1,
     )
-    gap_top = heightmap.max_in_boxes(C[:, :2], gap_half, yaw)
-    gap_ok = gap_top < palm_z
+    # the palm only matters where the fingers are clear; the sample grid stays the one
+    # sized for all m gaps, as if all were checked
+    gap_ok = np.zeros(m, dtype=bool)
+    live = np.flatnonzero(finger_ok)
+    if len(live):
+        gap_top = heightmap.max_in_boxes(
+            C[live, :2], gap_half[live], yaw[live], grid_extents=gap_half.max(axis=0)
+        )
+        gap_ok[live] = gap_top < palm_z[live]
     ok = finger_ok & gap_ok
     if not ok.any():
         n_fing = int((~finger_ok).sum())

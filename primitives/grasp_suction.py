@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
@@ -122,9 +123,30 @@ def rim_offsets(normals: np.ndarray, radius: float, n_rim: int = 12) -> np.ndarr
     """Offsets (M,R,3) from each contact to ``n_rim`` points on the rim circle of
     ``radius`` (m) in the plane perpendicular to each unit normal (M,3)."""
     T1, T2 = orthonormal_basis(np.atleast_2d(normals))
+    c, s = _rim_angles(n_rim)
+    return radius * (c[None, :, None] * T1[:, None, :] + s[None, :, None] * T2[:, None, :])
+
+
+@cache
+def _rim_angles(n_rim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cosines and sines (n_rim,) of ``n_rim`` angles evenly spaced around the circle
+    (cached, read-only: the same few rim sizes recur in every plan)."""
     ang = np.linspace(0.0, 2 * np.pi, n_rim, endpoint=False)
     c, s = np.cos(ang), np.sin(ang)
-    return radius * (c[None, :, None] * T1[:, None, :] + s[None, :, None] * T2[:, None, :])
+    c.flags.writeable = s.flags.writeable = False
+    return c, s
+
+
+@cache
+def _disc_grid(r: float, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets ``(gx, gy)`` of a square grid of spacing ``step`` clipped to the disc of
+    radius ``r`` (cached, read-only: it depends on the tool and the map resolution only)."""
+    g = np.arange(-r, r + 1e-12, step)
+    gx, gy = np.meshgrid(g, g)
+    inside = gx**2 + gy**2 <= r * r
+    gx, gy = gx[inside], gy[inside]
+    gx.flags.writeable = gy.flags.writeable = False
+    return gx, gy
 
 
 def suction_seal(
@@ -253,33 +275,51 @@ def _tool_clear(
     runs from ``offset`` to ``tool_length`` along the normal. Sampled: its bottom disc
     (filled) and rings of its side, at most ``1.4 * resolution`` apart in xy, each point
     checked against the 3x3-dilated heightmap (conservative to one cell). Points inside
-    the map and above its highest cell are clear without a look-up.
+    the map and above its highest cell are clear (see :func:`_points_clear`).
     """
     m = len(P)
     if m == 0:
         return np.zeros(0, dtype=bool)
     step = 1.4 * heightmap.resolution
     r, L = spec.tool_radius, spec.tool_length
+    # The points are built one coordinate at a time, (m, points) arrays with the points
+    # contiguous rather than (m, points, 3) ones (numpy is slow on a trailing axis of 3);
+    # each coordinate is the same sum of the same products as in the 3-vector form.
     # bottom disc: a square grid clipped to the radius, plus the rim ring below
-    g = np.arange(-r, r + 1e-12, step)
-    gx, gy = np.meshgrid(g, g)
-    inside = gx**2 + gy**2 <= r * r
-    gx, gy = gx[inside], gy[inside]
+    gx, gy = _disc_grid(r, step)
     T1, T2 = orthonormal_basis(N)
-    disc = P[:, None, :] + offset * N[:, None, :]
-    disc = disc + gx[None, :, None] * T1[:, None, :] + gy[None, :, None] * T2[:, None, :]
     n_ring = max(8, int(np.ceil(2 * np.pi * r / step)))
-    ring = rim_offsets(N, r, n_ring)  # (m,n_ring,3)
+    rc, rs = _rim_angles(n_ring)
     sin_tilt = float(np.sqrt(np.clip(1.0 - N[:, 2] ** 2, 0.0, 1.0)).max())
     n_s = max(2, int(np.ceil((L - offset) * sin_tilt / step)) + 1)
     s = np.linspace(offset, L, n_s)
-    side = P[:, None, None, :] + s[None, :, None, None] * N[:, None, None, :] + ring[:, None]
-    pts = np.concatenate([disc, side.reshape(m, -1, 3)], axis=1)  # (m,Q,3)
+    disc, side = [], []
+    for k in range(3):
+        Pk, Nk, T1k, T2k = P[:, k : k + 1], N[:, k : k + 1], T1[:, k : k + 1], T2[:, k : k + 1]
+        disc.append((Pk + offset * Nk) + gx[None, :] * T1k + gy[None, :] * T2k)  # (m,D)
+        ring = r * (rc[None, :] * T1k + rs[None, :] * T2k)  # (m,n_ring): rim_offsets
+        side.append(((Pk + s[None, :] * Nk)[:, :, None] + ring[:, None, :]).reshape(m, -1))
     top = float(heightmap.heights.max())  # inf if any cell is unknown
-    low = (pts[..., 2] <= top) | ~heightmap.in_bounds(pts[..., :2])
-    clear = np.ones(pts.shape[:2], dtype=bool)
-    if low.any():
-        clear[low] = pts[low, 2] > heightmap.sample(pts[low][:, :2], dilated=True)
+    return _points_clear(heightmap, top, *disc) & _points_clear(heightmap, top, *side)
+
+
+def _points_clear(
+    heightmap: Heightmap, top: float, x: np.ndarray, y: np.ndarray, z: np.ndarray
+) -> np.ndarray:
+    """Whether all points ``(x, y, z)`` (each (m,Q)) of each row are above the 3x3-dilated
+    heightmap (outside the map: never): (m,) bool.
+
+    A point inside the map (:meth:`Heightmap.in_bounds`) and above its highest cell
+    ``top`` is clear (the dilated map is nowhere higher). Every point is looked up, which
+    gives that answer too, except where a look-up lands outside the map though
+    ``in_bounds`` puts the point inside (rounding at the edge); the few points above ``top``
+    found blocked are therefore settled by ``in_bounds``. (Looking every point up is
+    cheaper than selecting the ones that need it.)
+    """
+    clear = z > heightmap._sample_xy(x, y, dilated=True)
+    suspect = ~clear & ~(z <= top)
+    if suspect.any():
+        clear[suspect] = heightmap.in_bounds(np.stack([x[suspect], y[suspect]], axis=-1))
     return clear.all(axis=1)
 
 

@@ -13,8 +13,9 @@ along world +y, the column index ``j`` along world +x. ``heights[i, j]`` is the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
 
 import cv2
 import numpy as np
@@ -135,12 +136,24 @@ class Heightmap:
         return _pad_inf(self.heights_dilated)
 
     def _lookup(self, fi: np.ndarray, fj: np.ndarray, dilated: bool) -> np.ndarray:
-        """Heights at fractional padded indices (``cell index + 1.5``); +inf off the map."""
+        """Heights at fractional padded indices (``cell index + 1.5``); +inf off the map.
+
+        Overwrites ``fi`` and ``fj`` (float64 temporaries of the callers): in-place work
+        avoids allocating several arrays of the query's size per call.
+        """
         H, W = self.shape
-        i = np.clip(fi, 0, H + 1).astype(np.intp)
-        j = np.clip(fj, 0, W + 1).astype(np.intp)
+        np.clip(fi, 0, H + 1, out=fi)
+        np.clip(fj, 0, W + 1, out=fj)
+        return self._gather(fi, fj, dilated)
+
+    def _gather(self, fi: np.ndarray, fj: np.ndarray, dilated: bool) -> np.ndarray:
+        """Heights at padded indices ``fi, fj`` already clipped into the padded map."""
+        W = self.shape[1]
+        i = fi.astype(np.intp)
+        i *= W + 2
+        i += fj.astype(np.intp)
         flat = self._padded_dilated if dilated else self._padded
-        return flat[i * (W + 2) + j]
+        return flat[i]
 
     # -- queries ----------------------------------------------------------------------
     def sample(self, xy: np.ndarray, dilated: bool = False) -> np.ndarray:
@@ -149,9 +162,18 @@ class Heightmap:
         as a collision. With ``dilated``, the max over that cell's 3x3 neighbourhood
         (:attr:`heights_dilated`)."""
         xy = np.asarray(xy, dtype=float)
-        fi = np.nan_to_num((xy[..., 1] - self.y0) / self.resolution + 1.5, nan=-1.0)
-        fj = np.nan_to_num((xy[..., 0] - self.x0) / self.resolution + 1.5, nan=-1.0)
-        return self._lookup(fi, fj, dilated).astype(float)
+        return self._sample_xy(xy[..., 0], xy[..., 1], dilated)
+
+    def _sample_xy(self, x: np.ndarray, y: np.ndarray, dilated: bool) -> np.ndarray:
+        """:meth:`sample` of the points with coordinates ``x``, ``y`` (same shape)."""
+        H, W = self.shape
+        fi = np.asarray((y - self.y0) / self.resolution + 1.5)
+        fj = np.asarray((x - self.x0) / self.resolution + 1.5)
+        # fmax sends NaN to 0 (the +inf border), as would replacing NaN by -1 and clipping
+        for f, hi in ((fi, H + 1), (fj, W + 1)):
+            np.fmax(f, 0, out=f)
+            np.fmin(f, hi, out=f)
+        return self._gather(fi, fj, dilated).astype(float)
 
     def box_points(
         self,
@@ -166,33 +188,46 @@ class Heightmap:
         ``centers_xy`` (M,2); ``half_extents`` (M,2) or (2,) along the rectangle's own
         (u, v) axes; ``yaws`` (M,) angle of the u axis from world +x (rad).
         """
-        C, lu, lv, c, s = self._box_local(centers_xy, half_extents, yaws, spacing, 1.0)
+        C, Hx, c, s, gu, gv = self._box_grid(centers_xy, half_extents, yaws, spacing, None)
+        U, V = np.meshgrid(gu, gv, indexing="ij")
+        lu = Hx[:, :1] * U.ravel()[None, :]  # (M,P), or (1,P) when all boxes share a size
+        lv = Hx[:, 1:] * V.ravel()[None, :]
         x = C[:, :1] + c * lu - s * lv
         y = C[:, 1:] + s * lu + c * lv
         return np.stack([x, y], axis=-1)
 
-    def _box_local(
+    def _box_grid(
         self,
         centers_xy: np.ndarray,
         half_extents: np.ndarray,
         yaws: np.ndarray,
         spacing: float | None,
-        scale: float,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        grid_extents: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The boxes' centres (M,2), half extents (M,2) or (1,2) (one size shared by all),
+        cos and sin of the yaws (M,1), and the sample grid along u and v in units of the
+        half extents (``gu`` (nu,), ``gv`` (nv,) in [-1, 1]). The grid is sized for the
+        largest half extents of the boxes, or for ``grid_extents`` (2,) if given."""
         C = np.atleast_2d(np.asarray(centers_xy, dtype=float))
         M = len(C)
-        Hx = np.broadcast_to(np.asarray(half_extents, dtype=float), (M, 2))
-        yaw = np.broadcast_to(np.asarray(yaws, dtype=float), (M,))
+        Hx = np.asarray(half_extents, dtype=float)
+        if Hx.shape == (2,):
+            Hx = Hx.reshape(1, 2)  # shared by all boxes: broadcasting does the rest
+        elif Hx.shape != (M, 2):
+            Hx = np.broadcast_to(Hx, (M, 2))
+        yaw = np.asarray(yaws, dtype=float)
+        if yaw.shape != (M,):
+            yaw = np.broadcast_to(yaw, (M,))
         step = spacing if spacing is not None else 0.7 * self.resolution
-        hmax = Hx.max(axis=0) if M else np.zeros(2)
-        nu = int(np.ceil(2 * hmax[0] / step)) + 1
-        nv = int(np.ceil(2 * hmax[1] / step)) + 1
-        gu = np.linspace(-1.0, 1.0, nu) if nu > 1 else np.zeros(1)
-        gv = np.linspace(-1.0, 1.0, nv) if nv > 1 else np.zeros(1)
-        U, V = np.meshgrid(gu, gv, indexing="ij")
-        lu = (Hx[:, :1] * scale) * U.ravel()[None, :]  # (M,P)
-        lv = (Hx[:, 1:] * scale) * V.ravel()[None, :]
-        return C, lu, lv, np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        if grid_extents is not None:
+            hmax = np.asarray(grid_extents, dtype=float).reshape(2)
+        else:
+            hmax = Hx.max(axis=0) if M else np.zeros(2)
+        # math.ceil on Python floats: the same double arithmetic as np.ceil, less overhead
+        nu = math.ceil(2 * float(hmax[0]) / step) + 1
+        nv = math.ceil(2 * float(hmax[1]) / step) + 1
+        gu, gv = _unit_grid(nu), _unit_grid(nv)
+        return C, Hx, np.cos(yaw)[:, None], np.sin(yaw)[:, None], gu, gv
 
     def max_in_boxes(
         self,
@@ -200,16 +235,39 @@ class Heightmap:
         half_extents: np.ndarray,
         yaws: np.ndarray,
         spacing: float | None = None,
+        grid_extents: np.ndarray | None = None,
+        coarse: bool = False,
     ) -> np.ndarray:
         """Highest surface (M,) under each of M yawed rectangles (``+inf`` if any part is
-        outside the map). Arguments as in :meth:`box_points`."""
-        inv = 1.0 / self.resolution
-        C, lu, lv, c, s = self._box_local(centers_xy, half_extents, yaws, spacing, inv)
+        outside the map). Arguments as in :meth:`box_points`; ``grid_extents`` (2,), if
+        given, sizes the sample grid instead of the largest of ``half_extents``, so that a
+        subset of boxes is sampled exactly as in a call with all of them.
+
+        With ``coarse``, only 3 x 3 of the samples (the first, middle and last along each
+        axis) are looked at: a lower bound of the full answer (the same floats at those
+        samples), for culling boxes that are certainly blocked at a fraction of the cost.
+        """
+        C = np.atleast_2d(np.asarray(centers_xy, dtype=float))
         if len(C) == 0:
             return np.zeros(0)
-        fj = ((C[:, 0] - self.x0) * inv + 1.5)[:, None] + (c * lu - s * lv)
-        fi = ((C[:, 1] - self.y0) * inv + 1.5)[:, None] + (s * lu + c * lv)
-        return self._lookup(fi, fj, False).max(axis=1).astype(float)
+        inv = 1.0 / self.resolution
+        C, Hx, c, s, gu, gv = self._box_grid(C, half_extents, yaws, spacing, grid_extents)
+        if coarse:
+            gu, gv = gu[[0, len(gu) // 2, -1]], gv[[0, len(gv) // 2, -1]]
+        # Sample p = (a, b) of the nu x nv grid sits at local (lu, lv) = (hu gu[a], hv gv[b])
+        # (in cells), at fractional column c lu - s lv and row s lu + c lv from the centre.
+        # The products depend on a or on b only, so they are formed on (M,nu) and (M,nv)
+        # and only the sums on the full (M,nu,nv) grid: the same operations on the same
+        # numbers as on the flattened (M,P) grid, hence the same floats.
+        lu = (Hx[:, :1] * inv) * gu[None, :]  # (M,nu) or (1,nu)
+        lv = (Hx[:, 1:] * inv) * gv[None, :]  # (M,nv) or (1,nv)
+        fj = (c * lu)[:, :, None] - (s * lv)[:, None, :]  # (M,nu,nv)
+        fj += ((C[:, 0] - self.x0) * inv + 1.5)[:, None, None]
+        fi = (s * lu)[:, :, None] + (c * lv)[:, None, :]
+        fi += ((C[:, 1] - self.y0) * inv + 1.5)[:, None, None]
+        M = len(C)
+        h = self._lookup(fi.reshape(M, -1), fj.reshape(M, -1), False)
+        return h.max(axis=1).astype(float)
 
     def max_in_box(self, center_xy: object, half_extents_xy: object, yaw: float = 0.0) -> float:
         """Highest surface (m) under one yawed rectangle; see :meth:`max_in_boxes`."""
@@ -220,6 +278,15 @@ class Heightmap:
                 np.asarray([yaw]),
             )[0]
         )
+
+
+@cache
+def _unit_grid(n: int) -> np.ndarray:
+    """``n`` evenly spaced samples of [-1, 1] (just 0 for ``n == 1``), read-only (cached:
+    a handful of sizes recur in thousands of box queries)."""
+    g = np.linspace(-1.0, 1.0, n) if n > 1 else np.zeros(1)
+    g.flags.writeable = False
+    return g
 
 
 def _pad_inf(h: np.ndarray) -> np.ndarray:
@@ -260,12 +327,23 @@ def heightmap_from_points(
     P = np.asarray(points, dtype=float).reshape(-1, 3)
     # cell coordinates before flooring; NaN and +-inf fail the range tests below, so a
     # point is kept exactly when it is finite and inside (floor(f) >= 0 iff f >= 0, and
-    # floor(f) < W iff f < W for integer W; on [0, W) truncation equals floor)
-    fj = (P[:, 0] - x0) / resolution + 0.5
-    fi = (P[:, 1] - y0) / resolution + 0.5
+    # floor(f) < W iff f < W for integer W; on [0, W) truncation equals floor). The
+    # arithmetic is done in place: on ~1e5 points, fresh temporaries cost more than it.
+    fj = P[:, 0] - x0
+    fj /= resolution
+    fj += 0.5
+    fi = P[:, 1] - y0
+    fi /= resolution
+    fi += 0.5
     z = P[:, 2]
-    ok = (fi >= 0) & (fi < H) & (fj >= 0) & (fj < W) & np.isfinite(z)
-    cells = fi[ok].astype(np.int64) * W + fj[ok].astype(np.int64)
+    ok = fi >= 0
+    ok &= fi < H
+    ok &= fj >= 0
+    ok &= fj < W
+    ok &= np.isfinite(z)
+    cells = fi[ok].astype(np.int64)
+    cells *= W
+    cells += fj[ok].astype(np.int64)
     flat = np.full(H * W, -np.inf, dtype=np.float32)
     np.maximum.at(flat, cells, z[ok].astype(np.float32))
     h = flat.reshape(H, W)
@@ -278,10 +356,11 @@ def heightmap_from_points(
             if known.all():
                 break
             grown = cv2.dilate(work, kernel, borderType=cv2.BORDER_REPLICATE)
-            new = (~known) & (grown > low)
+            new = grown > low
+            new &= ~known
             if not new.any():
                 break
-            work[new] = grown[new]
+            np.copyto(work, grown, where=new)
             known |= new
         h = np.where(known, work, np.float32(np.inf))
     h = np.maximum(h, np.float32(floor_z))
