@@ -146,6 +146,23 @@ def test_covered_object_is_the_target(pb: PybulletBackend) -> None:
 # ---- camera -----------------------------------------------------------------------------
 
 
+def test_composited_rendering_is_the_full_rendering(pb: PybulletBackend) -> None:
+    # World.render draws only the objects and composites them over a cached rendering of
+    # the empty bin; it must give the renderer's own full image, pixel for pixel
+    pb.generate_heap(12, 7)
+    w, cam = pb.world, pb.camera
+    for _ in range(2):  # the first call fills the background cache, the second reads it
+        rgb, depth, seg = w.render(cam)
+        full_rgb, full_depth, full_seg = cam.render(w.client)
+        assert rgb.dtype == np.uint8 and rgb.shape == (240, 320, 3) and rgb.flags.c_contiguous
+        assert np.array_equal(rgb, full_rgb)
+        assert np.array_equal(depth, full_depth) and depth.dtype == np.float32
+        assert np.array_equal(seg, full_seg) and seg.dtype == np.int32
+        # both layers are in the picture: objects and the bin around them
+        assert np.isin(seg, list(w.bodies.values())).mean() > 0.05
+        assert np.isin(seg, w.static_visuals).mean() > 0.3
+
+
 def test_projection_matches_rendering(pb: PybulletBackend) -> None:
     keys = [
         "procedural/box_003",
