@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import re
+import zlib
 from pathlib import Path
 
 
@@ -13,3 +15,10 @@ def cache_dir() -> Path:
     if env:
         return Path(env)
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "bt_search"
+
+
+def file_stem(key: str) -> str:
+    """A file-name-safe stem for the cache entry of ``key`` (a model key, say): its readable
+    characters, then the crc32 of the whole key (so distinct keys never share a stem)."""
+    s = re.sub(r"[^A-Za-z0-9._-]+", "_", key).strip("._") or "mesh"
+    return f"{s[:80]}-{zlib.crc32(key.encode('utf-8')) & 0xFFFFFFFF:08x}"

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
 import tempfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 
+from primitives.cache import file_stem
 from primitives.grasp_parallel_jaw import (
     ParallelJawGraspSet,
     ParallelJawSpec,
@@ -52,11 +52,6 @@ def mesh_digest(mesh: Mesh) -> int:
     v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
     f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
     return zlib.crc32(f.tobytes(), zlib.crc32(v.tobytes())) & 0xFFFFFFFF
-
-
-def _safe(key: str) -> str:
-    s = re.sub(r"[^A-Za-z0-9._-]+", "_", key).strip("._") or "mesh"
-    return f"{s[:80]}-{stable_seed(key):08x}"
 
 
 class GraspDatabase:
@@ -97,7 +92,7 @@ class GraspDatabase:
             return None
         spec = self.parallel_jaw_spec if kind == "pj" else self.suction_spec
         tag = repr((FORMAT_VERSION, kind, dataclasses.astuple(spec), self.n_samples))
-        return self.cache_dir / f"{_safe(mesh.key)}.{kind}.{zlib.crc32(tag.encode()):08x}.npz"
+        return self.cache_dir / f"{file_stem(mesh.key)}.{kind}.{zlib.crc32(tag.encode()):08x}.npz"
 
     # -- internals --------------------------------------------------------------------
     def _get(self, mesh: Mesh, kind: str) -> ParallelJawGraspSet | SuctionGraspSet:

@@ -316,7 +316,7 @@ def _points_clear(
     found blocked are therefore settled by ``in_bounds``. (Looking every point up is
     cheaper than selecting the ones that need it.)
     """
-    clear = z > heightmap._sample_xy(x, y, dilated=True)
+    clear = z > heightmap.sample_xy(x, y, dilated=True)
     suspect = ~clear & ~(z <= top)
     if suspect.any():
         clear[suspect] = heightmap.in_bounds(np.stack([x[suspect], y[suspect]], axis=-1))

@@ -162,9 +162,9 @@ class Heightmap:
         as a collision. With ``dilated``, the max over that cell's 3x3 neighbourhood
         (:attr:`heights_dilated`)."""
         xy = np.asarray(xy, dtype=float)
-        return self._sample_xy(xy[..., 0], xy[..., 1], dilated)
+        return self.sample_xy(xy[..., 0], xy[..., 1], dilated)
 
-    def _sample_xy(self, x: np.ndarray, y: np.ndarray, dilated: bool) -> np.ndarray:
+    def sample_xy(self, x: np.ndarray, y: np.ndarray, dilated: bool = False) -> np.ndarray:
         """:meth:`sample` of the points with coordinates ``x``, ``y`` (same shape)."""
         H, W = self.shape
         fi = np.asarray((y - self.y0) / self.resolution + 1.5)

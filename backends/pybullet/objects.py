@@ -34,7 +34,7 @@ from typing import Literal
 import numpy as np
 import trimesh
 
-from primitives.cache import cache_dir
+from primitives.cache import cache_dir, file_stem
 from primitives.types import Mesh
 
 Split = Literal["train", "test"]
@@ -386,7 +386,7 @@ class ObjectSet:
         if self._cache is None:
             return None
         source = self._urdf_dir if key.startswith("random_urdfs/") else None
-        name = f"{key.replace('/', '.')}.{zlib.crc32(str(source).encode()):08x}.npz"
+        name = f"{file_stem(key)}.{zlib.crc32(str(source).encode()):08x}.npz"
         return self._cache / name
 
     def _check(self, key: str) -> str:
