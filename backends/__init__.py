@@ -13,6 +13,8 @@ from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any
 
+import primitives  # noqa: F401  first, so CPU kernels are pinned before numpy loads
+
 ENTRY_POINT_GROUP = "bt_search.backends"
 BUILTIN: dict[str, str] = {"pybullet": "backends.pybullet:PybulletBackend"}
 

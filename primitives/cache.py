@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import zlib
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -15,6 +16,30 @@ def cache_dir() -> Path:
     if env:
         return Path(env)
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "bt_search"
+
+
+def computation_tag(
+    sources: Iterable[Path], libraries: Iterable[str] = ("numpy", "scipy", "trimesh", "pybullet")
+) -> str:
+    """8 hex digits that change with the bytes of ``sources`` (the modules that compute a
+    cached thing), the versions of ``libraries`` and the CPU kernels in use (pinned or
+    native, ``primitives.determinism``): a cache entry made by other code, other libraries
+    or other kernels is never read."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from primitives.determinism import kernel_tag
+
+    crc = 0
+    for path in sources:
+        crc = zlib.crc32(Path(path).read_bytes(), crc)
+    versions = []
+    for dist in libraries:
+        try:
+            versions.append(version(dist))
+        except PackageNotFoundError:
+            versions.append(None)
+    crc = zlib.crc32(repr((versions, kernel_tag())).encode(), crc)
+    return f"{crc & 0xFFFFFFFF:08x}"
 
 
 def file_stem(key: str) -> str:

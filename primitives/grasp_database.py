@@ -14,11 +14,12 @@ import dataclasses
 import os
 import tempfile
 import zlib
+from functools import cache
 from pathlib import Path
 
 import numpy as np
 
-from primitives.cache import file_stem
+from primitives.cache import computation_tag, file_stem
 from primitives.grasp_parallel_jaw import (
     ParallelJawGraspSet,
     ParallelJawSpec,
@@ -28,6 +29,25 @@ from primitives.grasp_suction import SuctionGraspSet, SuctionSpec, sample_suctio
 from primitives.types import Mesh
 
 FORMAT_VERSION = 1
+# the modules whose code decides a grasp set: a change to any of them makes new cache files
+_SAMPLING_CODE = [
+    Path(__file__).with_name(m)
+    for m in (
+        "grasp_database.py",
+        "grasp_parallel_jaw.py",
+        "grasp_suction.py",
+        "wrench.py",
+        "geometry.py",
+        "types.py",
+    )
+]
+
+
+@cache
+def _code_tag() -> str:
+    return computation_tag(_SAMPLING_CODE)
+
+
 _DEFAULT_PJ = ParallelJawSpec()
 _DEFAULT_SUCTION = SuctionSpec()
 # stored arrays and their shapes after the leading grasp count
@@ -91,7 +111,7 @@ class GraspDatabase:
         if self.cache_dir is None:
             return None
         spec = self.parallel_jaw_spec if kind == "pj" else self.suction_spec
-        tag = repr((FORMAT_VERSION, kind, dataclasses.astuple(spec), self.n_samples))
+        tag = repr((FORMAT_VERSION, kind, dataclasses.astuple(spec), self.n_samples, _code_tag()))
         return self.cache_dir / f"{file_stem(mesh.key)}.{kind}.{zlib.crc32(tag.encode()):08x}.npz"
 
     # -- internals --------------------------------------------------------------------

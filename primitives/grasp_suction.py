@@ -30,32 +30,8 @@ from primitives.geometry import (
     transform_vectors,
 )
 from primitives.heightmap import Heightmap
-from primitives.types import Mesh, SuctionGrasp, vec3
+from primitives.types import Mesh, SuctionGrasp, SuctionSpec, vec3
 from primitives.wrench import GRAVITY, suction_resists_gravity_batch
-
-
-@dataclass(frozen=True)
-class SuctionSpec:
-    """The suction tool, metres and newtons.
-
-    ``cup_radius`` rim radius; ``seal_tolerance`` the compliant cup's stroke: the largest
-    distance of a rim point from the contact plane (along the normal) the cup still
-    conforms to (5 mm: a bellows cup seals on a sphere of radius >= 1.25 cm, a rigid one
-    with 2 mm needed >= 2.6 cm); ``max_rim_stretch`` the largest relative elongation of a
-    rim segment draped on the surface (a rim over an edge or step stretches and leaks);
-    ``vacuum_force`` pull of the sealed cup; ``mu`` rim friction coefficient;
-    ``torque_factor`` bending capacity factor (see primitives.wrench); the tool is a
-    cylinder of ``tool_radius`` and ``tool_length`` behind the cup.
-    """
-
-    cup_radius: float = 0.01
-    seal_tolerance: float = 0.005
-    max_rim_stretch: float = 0.15
-    vacuum_force: float = 10.0
-    mu: float = 0.5
-    torque_factor: float = 1.0
-    tool_radius: float = 0.012
-    tool_length: float = 0.15
 
 
 @dataclass(frozen=True, eq=False)

@@ -33,12 +33,9 @@ moment, ``k`` = ``torque_factor``).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from primitives.grasp_suction import SuctionSpec
+from primitives.types import SuctionSpec
 
 GRAVITY = 9.81  # m / s^2
 

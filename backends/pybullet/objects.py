@@ -34,7 +34,7 @@ from typing import Literal
 import numpy as np
 import trimesh
 
-from primitives.cache import cache_dir, file_stem
+from primitives.cache import cache_dir, computation_tag, file_stem
 from primitives.types import Mesh
 
 Split = Literal["train", "test"]
@@ -227,15 +227,9 @@ _FAMILIES: dict[str, Callable[[np.random.Generator], np.ndarray]] = {
 
 
 def _model_cache_dir(root: Path) -> Path:
-    """``root/models/<tag>``: the tag changes with this module's source and with the
-    versions of the libraries that build a model, so a stale model is never read."""
-    from importlib.metadata import version
-
-    tag = (
-        Path(__file__).read_bytes()
-        + repr([version(d) for d in ("numpy", "scipy", "trimesh", "pybullet")]).encode()
-    )
-    return root / "models" / f"{zlib.crc32(tag):08x}"
+    """``root/models/<tag>``: the tag changes with this module's source, the versions of the
+    libraries that build a model and the CPU kernels in use, so a stale model is never read."""
+    return root / "models" / computation_tag([Path(__file__)])
 
 
 def _load_model(path: Path, key: str, split: Split) -> ObjectModel | None:
