@@ -132,9 +132,8 @@ def main() -> None:
         q = sum(r["heaps_cpu"] + r["bench_cpu"] for r in runs["native"])
         print(f"  pinned / native CPU time: {p / q:.3f}")
         base = runs["pinned"][0]
-        print(
-            f"  native vs pinned episodes identical: {_same(base['records'], runs['native'][0]['records'])}"
-        )
+        native = _same(base["records"], runs["native"][0]["records"])
+        print(f"  native vs pinned episodes identical: {native}")
         for name, extra in MACHINES.items():
             res = work(Path(tmp) / name.replace(" ", "_"), args.size, args.count, extra)
             same_g = sum(base["grasps"][k] == res["grasps"].get(k) for k in base["grasps"])
