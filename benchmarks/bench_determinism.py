@@ -61,7 +61,9 @@ def _cpu_s() -> float:
 def _run(cmd: list[str], env: dict[str, str]) -> float:
     """Run ``cmd``; returns the CPU seconds it and its children used."""
     c0 = _cpu_s()
-    subprocess.run(cmd, env=env, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        cmd, env=env, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     return _cpu_s() - c0
 
 
