@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bt_search.bench import run_bench  # noqa: E402
+from bt_search.study.bench import run_bench  # noqa: E402
 
 STUDY = ROOT / "results" / "paper_study"
 TREES = [

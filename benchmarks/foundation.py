@@ -23,9 +23,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from backends import get_backend  # noqa: E402
-from bt_search.episode import run_episode  # noqa: E402
-from bt_search.loader import load_tree  # noqa: E402
-from bt_search.planning import GraspPlanner  # noqa: E402
+from bt_search.language.loader import load_tree  # noqa: E402
+from bt_search.run.episode import run_episode  # noqa: E402
+from bt_search.run.planning import GraspPlanner  # noqa: E402
 from primitives.cache import cache_dir  # noqa: E402
 
 

@@ -1,8 +1,14 @@
-"""Errors of the tree language, reported as ``FILE:LINE:COL: error: message``.
+"""Every error class of bt_search, at the bottom of the package so every room can raise it.
 
-Every mistake in a tree file (or on the command line) becomes a :class:`TreeError` that
-knows where it happened; the command line prints ``str(error)`` and exits non-zero, so a
-user never sees a Python traceback for a mistake of theirs.
+- :class:`TreeError` (with :class:`Location` and :func:`did_you_mean`): a mistake in a
+  tree file or its overrides, reported as ``FILE:LINE:COL: error: message``;
+- :class:`UsageError`: an impossible request on the command line;
+- :class:`SearchError` and :class:`PlannerUnavailableError`: a tree asked for something
+  the backend or this build cannot do;
+- :class:`DatasetError`: a heap dataset file that cannot be read.
+
+The command line prints ``str(error)`` and exits non-zero, so a user never sees a Python
+traceback for a mistake of theirs.
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
 COMMAND_LINE = "<command line>"
 
@@ -88,8 +95,23 @@ def did_you_mean(word: object, choices: Iterable[str]) -> str:
 
 class UsageError(Exception):
     """An impossible request on the command line (a heap size the bin cannot hold, an
-    unknown backend, a corrupt dataset): ``bt-search: error: ...`` with status 2.
+    unknown backend, a corrupt dataset): ``bt-search: error: ...`` with status 2."""
 
-    It lives here rather than in ``bt_search.cli`` so that ``python -m bt_search.cli``
-    (where the CLI module is ``__main__``) catches the same class its commands raise.
-    """
+
+class SearchError(RuntimeError):
+    """A tree asked for something this backend or build cannot do (reported, not a crash)."""
+
+
+class PlannerUnavailableError(SearchError):
+    """A planner was asked for that this observation or build cannot provide."""
+
+
+class DatasetError(Exception):
+    """A dataset file that cannot be read: ``str()`` is ``"FILE: what is wrong"``."""
+
+    def __init__(self, path: str | Path, message: str, line: int | None = None) -> None:
+        self.path = str(path)
+        self.line = line
+        self.message = message
+        where = f"{self.path}: line {line}: " if line is not None else f"{self.path}: "
+        super().__init__(where + message)

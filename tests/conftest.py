@@ -36,7 +36,7 @@ def backend():
 
 @pytest.fixture()
 def planner(grasp_cache):
-    from bt_search.planning import GraspPlanner
+    from bt_search.run.planning import GraspPlanner
 
     return GraspPlanner(cache_dir=grasp_cache)
 
@@ -44,8 +44,8 @@ def planner(grasp_cache):
 @pytest.fixture()
 def episode_state():
     """A fresh blackboard with an EpisodeState on it (N = 5)."""
-    from bt_search.episode import _reset_blackboard
-    from bt_search.state import EpisodeState
+    from bt_search.run.episode import _reset_blackboard
+    from bt_search.run.state import EpisodeState
 
     state = EpisodeState(heap_size=5, rng=np.random.default_rng(0))
     _reset_blackboard(state)

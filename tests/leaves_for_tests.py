@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import py_trees
 
-from bt_search.leaf import Arg, Leaf
+from bt_search import Arg, Leaf
 
 Status = py_trees.common.Status
 

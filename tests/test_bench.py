@@ -1,4 +1,4 @@
-"""The benchmark runner (bt_search.bench) and its report (bt_search.report)."""
+"""The benchmark runner (bt_search.study.bench) and its report (bt_search.study.report)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from bt_search.bench import RESULTS, item_key, read_results, run_bench
 from bt_search.cli import main
-from bt_search.report import speed, summarize
+from bt_search.study.bench import run_bench
+from bt_search.study.report import speed, summarize
+from bt_search.study.results import RESULTS, item_key, read_results
 
 ROOT = Path(__file__).resolve().parent.parent
 TREES = [ROOT / "trees" / "largest_first.yaml", ROOT / "trees" / "random.yaml"]
@@ -199,7 +200,7 @@ def test_cli_usage_errors(tmp_path: Path, capsys) -> None:
 
 def test_dataset_file_source(tmp_path: Path) -> None:
     from backends import get_backend
-    from bt_search.datasets import dataset_meta, generate_heaps, save_heaps
+    from bt_search.study.datasets import dataset_meta, generate_heaps, save_heaps
 
     backend = get_backend("pybullet")
     try:
@@ -217,7 +218,7 @@ def test_dataset_file_source(tmp_path: Path) -> None:
 def test_episode_that_raises_is_an_error_line(tmp_path: Path) -> None:
     from backends import get_backend
     from backends.pybullet.heaps import Heap
-    from bt_search.datasets import dataset_meta, generate_heaps, save_heaps
+    from bt_search.study.datasets import dataset_meta, generate_heaps, save_heaps
 
     backend = get_backend("pybullet")
     try:

@@ -13,10 +13,10 @@ import pytest
 from conftest import ROOT
 
 from backends.pybullet.heaps import Heap
-from bt_search.datasets import (
+from bt_search.errors import DatasetError
+from bt_search.study.datasets import (
     FORMAT,
     VERSION,
-    DatasetError,
     dataset_meta,
     generate_heaps,
     heap_seed,

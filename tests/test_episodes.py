@@ -9,9 +9,9 @@ import sys
 import pytest
 from conftest import OUR_TREES, PAPER_TREES, ROOT, TREES
 
-from bt_search.episode import run_episode
-from bt_search.loader import load_tree
-from bt_search.state import FAILURE_MODES
+from bt_search.language.loader import load_tree
+from bt_search.run.episode import run_episode
+from bt_search.run.state import FAILURE_MODES
 
 
 @pytest.mark.parametrize("name", PAPER_TREES + OUR_TREES)

@@ -14,28 +14,15 @@ import leaves_for_tests  # noqa: F401  (registers the dummy_* leaves)
 import py_trees
 import pytest
 
-import bt_search.leaf as leaf_module
+import bt_search.language.registry as registry_module
 from bt_search.errors import Location, TreeError, did_you_mean
-from bt_search.leaf import (
-    REQUIRED,
-    Arg,
-    ArgWhere,
-    Leaf,
-    Origin,
-    get_leaf,
-    load_leaf_modules,
-    registry,
-    validate_args,
-)
-from bt_search.loader import (
-    LoadedTree,
-    load_tree,
-    load_tree_text,
-    parse_overrides,
-    validate_file,
-)
-from bt_search.reference import leaves_markdown, leaves_reference
-from bt_search.render import ascii_tree, dot_tree
+from bt_search.language.args import REQUIRED, Arg, ArgWhere, Origin
+from bt_search.language.leaf import Leaf, validate_args
+from bt_search.language.loader import LoadedTree, load_tree, load_tree_text, validate_file
+from bt_search.language.params import parse_overrides
+from bt_search.language.reference import leaves_markdown, leaves_reference
+from bt_search.language.registry import get_leaf, load_leaf_modules, registry
+from bt_search.language.render import ascii_tree, dot_tree
 
 TREES = Path(__file__).parent / "trees"
 ERRORS = TREES / "errors"
@@ -47,8 +34,8 @@ C = py_trees.composites
 @pytest.fixture(autouse=True)
 def isolated_registry(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """Only the dummy leaves (not the standard ones); leaves a test registers are dropped."""
-    monkeypatch.setitem(leaf_module._PLUGINS, "loaded", True)
-    monkeypatch.setattr(leaf_module, "_REGISTRY", dict(leaf_module._REGISTRY))
+    monkeypatch.setitem(registry_module._PLUGINS, "loaded", True)
+    monkeypatch.setattr(registry_module, "_REGISTRY", dict(registry_module._REGISTRY))
     yield
     py_trees.blackboard.Blackboard.clear()
 
@@ -315,7 +302,7 @@ def test_user_leaf_module_via_imports(tmp_path: Path) -> None:
         tmp_path / "my_plugin_leaves.py",
         """\
         import py_trees
-        from bt_search.leaf import Arg, Leaf
+        from bt_search import Arg, Leaf
 
         class Wave(Leaf, leaf_name="plugin_wave"):
             \"\"\"Waves at the camera.\"\"\"
@@ -346,7 +333,7 @@ def test_subtree_imports_are_loaded(tmp_path: Path) -> None:
         tmp_path / "sub_plugin_leaves.py",
         """\
         import py_trees
-        from bt_search.leaf import Leaf
+        from bt_search import Leaf
 
         class Nod(Leaf, leaf_name="plugin_nod"):
             def update(self):
@@ -367,7 +354,7 @@ def test_subtree_imports_are_loaded(tmp_path: Path) -> None:
         ("import no_such_dependency_xyz\n", "No module named 'no_such_dependency_xyz'"),
         ("raise RuntimeError('boom')\n", "RuntimeError: boom"),
         (
-            "from bt_search.leaf import Leaf\n"
+            "from bt_search import Leaf\n"
             "class Bad(Leaf, leaf_name='sequence'):\n"
             "    def update(self): pass\n",
             "'sequence' is a node type of the language",
@@ -745,7 +732,7 @@ def test_declaration_mistakes_are_caught_when_the_class_is_defined() -> None:
         define(READS="episode")
     with pytest.raises(TypeError, match="implement update"):
         type("Y", (Leaf,), {}, leaf_name="no_update")
-    assert REQUIRED is leaf_module.REQUIRED and repr(REQUIRED) == "REQUIRED"
+    assert REQUIRED is type(REQUIRED)() and repr(REQUIRED) == "REQUIRED"
 
 
 def test_unregistered_helper_base() -> None:
@@ -765,7 +752,7 @@ def test_standard_leaves_and_entry_points(tmp_path: Path, monkeypatch: pytest.Mo
         tmp_path / "ep_plugin_leaves.py",
         """\
         import py_trees
-        from bt_search.leaf import Leaf
+        from bt_search import Leaf
 
         class FromEntryPoint(Leaf, leaf_name="ep_leaf"):
             def update(self):
@@ -775,25 +762,25 @@ def test_standard_leaves_and_entry_points(tmp_path: Path, monkeypatch: pytest.Mo
     write(tmp_path / "ep_broken.py", "raise ImportError('nope')\n")
     write(tmp_path / "std_broken.py", "import no_such_dependency_abc\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    group = leaf_module.ENTRY_POINT_GROUP
+    group = registry_module.ENTRY_POINT_GROUP
     points = [importlib.metadata.EntryPoint("mine", "ep_plugin_leaves", group)]
     monkeypatch.setattr(importlib.metadata, "entry_points", lambda group: points)
 
     # a standard-leaves package that does not exist (yet) is skipped; entry points load
-    monkeypatch.setattr(leaf_module, "STANDARD_LEAVES", "bt_search_no_such_leaves")
-    monkeypatch.setitem(leaf_module._PLUGINS, "loaded", False)
+    monkeypatch.setattr(registry_module, "STANDARD_LEAVES", "bt_search_no_such_leaves")
+    monkeypatch.setitem(registry_module._PLUGINS, "loaded", False)
     assert "ep_leaf" in registry()
 
     # a broken entry point is a TreeError naming it
     points[:] = [importlib.metadata.EntryPoint("bad", "ep_broken", group)]
-    monkeypatch.setitem(leaf_module._PLUGINS, "loaded", False)
+    monkeypatch.setitem(registry_module._PLUGINS, "loaded", False)
     with pytest.raises(TreeError, match="cannot load leaf plugin 'bad' \\(ep_broken\\)"):
         registry()
 
     # standard leaves whose own import fails are an error, not silently skipped
     points[:] = []
-    monkeypatch.setattr(leaf_module, "STANDARD_LEAVES", "std_broken")
-    monkeypatch.setitem(leaf_module._PLUGINS, "loaded", False)
+    monkeypatch.setattr(registry_module, "STANDARD_LEAVES", "std_broken")
+    monkeypatch.setitem(registry_module._PLUGINS, "loaded", False)
     with pytest.raises(TreeError, match="no_such_dependency_abc"):
         registry()
 

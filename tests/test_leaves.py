@@ -8,7 +8,7 @@ import pytest
 from conftest import tick
 
 from backends.base import BackendStatus
-from bt_search.leaf import get_leaf
+from bt_search.language.registry import get_leaf
 from primitives.types import Push
 
 S = py_trees.common.Status
@@ -32,7 +32,7 @@ class FixedStatus:
 
 
 def test_every_standard_leaf_is_registered():
-    from bt_search.leaf import registry
+    from bt_search.language.registry import registry
 
     names = set(registry())
     assert {
@@ -209,7 +209,7 @@ def test_object_filters_of_the_planners(backend, planner, episode_state):
 def test_skip_failed_passes_over_the_object_whose_grasp_just_failed(
     backend, planner, episode_state
 ):
-    from bt_search.state import StepRecord
+    from bt_search.run.state import StepRecord
 
     heap = backend.generate_heap(5, seed=11)
     backend.reset(heap)
@@ -233,7 +233,7 @@ def test_skip_failed_passes_over_the_object_whose_grasp_just_failed(
 
 
 def test_avoid_failed_plans_elsewhere_on_the_object(backend, planner, episode_state):
-    from bt_search.state import StepRecord
+    from bt_search.run.state import StepRecord
 
     heap = backend.generate_heap(5, seed=11)
     backend.reset(heap)

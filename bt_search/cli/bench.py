@@ -11,22 +11,14 @@ import argparse
 import os
 from pathlib import Path
 
-
-def _int(what: str):
-    def parse(text: str) -> int:
-        try:
-            return int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
-
-    return parse
+from bt_search.cli.common import int_arg, seed_arg
+from bt_search.errors import DatasetError, UsageError
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run a benchmark (or rebuild a report with ``--report DIR``)."""
-    from bt_search.bench import run_bench
-    from bt_search.errors import UsageError
-    from bt_search.report import rebuild_report
+    from bt_search.study.bench import run_bench
+    from bt_search.study.report import rebuild_report
 
     if args.report:
         if args.trees or args.heaps or args.heap_size or args.out:
@@ -53,10 +45,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be at least 1, got {workers}")
     sources = list(args.heaps) if args.heaps else [(n, args.count) for n in args.heap_size]
     try:
-        from bt_search.datasets import DatasetError
-    except ImportError:  # pragma: no cover - datasets module missing
-        DatasetError = OSError  # noqa: N806
-    try:
         out = run_bench(
             [Path(t) for t in args.trees],
             sources,
@@ -76,8 +64,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def add_bench_commands(sub: argparse._SubParsersAction) -> None:
     """Add ``bench`` to the ``bt-search`` subcommands."""
-    from bt_search.cli import _seed
-
     b = sub.add_parser(
         "bench",
         help="run every tree on every heap (parallel, resumable) and write a report",
@@ -88,12 +74,15 @@ def add_bench_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("trees", nargs="*", metavar="TREE")
     b.add_argument("--heaps", nargs="+", metavar="FILE", help="heap dataset files")
     b.add_argument(
-        "--heap-size", nargs="+", type=_int("heap size"), metavar="N", help="generate heaps"
+        "--heap-size", nargs="+", type=int_arg("heap size"), metavar="N", help="generate heaps"
     )
-    b.add_argument("--count", type=_int("--count"), metavar="K", help="heaps per --heap-size")
-    b.add_argument("--seed", type=_seed, default=0, metavar="S", help="seed of generated heaps")
+    b.add_argument("--count", type=int_arg("--count"), metavar="K", help="heaps per --heap-size")
+    b.add_argument("--seed", type=seed_arg, default=0, metavar="S", help="seed of generated heaps")
     b.add_argument(
-        "--workers", type=_int("--workers"), metavar="W", help="processes (default: one per core)"
+        "--workers",
+        type=int_arg("--workers"),
+        metavar="W",
+        help="processes (default: one per core)",
     )
     b.add_argument(
         "--ray",

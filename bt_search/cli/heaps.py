@@ -1,6 +1,6 @@
 """``bt-search heaps generate`` and ``bt-search heaps show``: heap datasets on the command line.
 
-See :mod:`bt_search.datasets` for the file format.
+See :mod:`bt_search.study.datasets` for the file format.
 """
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from bt_search.datasets import (
-    DatasetError,
+from bt_search.cli.common import EXIT_USAGE, heap_size_arg, int_arg, make_backend, seed_arg
+from bt_search.errors import DatasetError, UsageError
+from bt_search.study.datasets import (
     HeapDataset,
     dataset_meta,
     generate_heaps,
@@ -35,12 +36,8 @@ def _usage_error(message: str) -> Exception:
 
 
 def _reported(func: Any) -> Any:
-    """Run a command, turning user errors into ``bt-search: error: ...`` and status 2.
-
-    Handled here rather than in ``cli.main`` because under ``python -m bt_search.cli`` that
-    module's ``UsageError`` is a different class from ``bt_search.cli.UsageError``.
-    """
-    from bt_search.cli import EXIT_USAGE, UsageError
+    """Run a command, turning user errors into ``bt-search: error: ...`` and status 2
+    (the heaps commands' own errors and unreadable datasets as well as ``UsageError``)."""
 
     def run(args: argparse.Namespace) -> int:
         try:
@@ -66,9 +63,7 @@ def _fractions(heaps: list[Any]) -> list[float]:
 
 def cmd_heaps_generate(args: argparse.Namespace) -> int:
     """Generate ``--count`` heaps and save them to ``--out``."""
-    from bt_search.cli import _make_backend
-
-    backend = _make_backend(args.backend, args.size)
+    backend = make_backend(args.backend, args.size)
     t0 = time.perf_counter()
     try:
         heaps = generate_heaps(
@@ -143,7 +138,7 @@ def _show_heap(ds: HeapDataset, file: str, index: int, out: Path | None) -> None
     if out is None:
         return
     from backends.pybullet.backend import PybulletBackend
-    from bt_search.pictures import draw_observation, write_png
+    from bt_search.watch.pictures import draw_observation, write_png
 
     backend = PybulletBackend()
     try:
@@ -183,8 +178,6 @@ def cmd_heaps_show(args: argparse.Namespace) -> int:
 
 def add_heaps_commands(sub: Any) -> None:
     """Add ``heaps generate`` and ``heaps show`` to the ``bt-search`` subcommands ``sub``."""
-    from bt_search.cli import _heap_size, _seed, int_arg
-
     _count = int_arg("count", minimum=1)
     _index = int_arg("heap index")
 
@@ -192,9 +185,9 @@ def add_heaps_commands(sub: Any) -> None:
     hs = h.add_subparsers(dest="heaps_command", required=True, metavar="COMMAND")
 
     g = hs.add_parser("generate", help="generate K heaps of N objects into one file")
-    g.add_argument("--size", type=_heap_size, default=15, metavar="N", help="objects per heap")
+    g.add_argument("--size", type=heap_size_arg, default=15, metavar="N", help="objects per heap")
     g.add_argument("--count", type=_count, required=True, metavar="K", help="number of heaps")
-    g.add_argument("--seed", type=_seed, default=0, metavar="S", help="dataset seed")
+    g.add_argument("--seed", type=seed_arg, default=0, metavar="S", help="dataset seed")
     g.add_argument("--out", required=True, metavar="FILE", help="JSON Lines file (.gz: compressed)")
     g.add_argument("--backend", default="pybullet")
     g.add_argument(

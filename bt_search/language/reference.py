@@ -1,8 +1,8 @@
 """The reference listing of the tree language (``bt-search leaves``), from the declarations.
 
-Everything here is generated from the :class:`~bt_search.leaf.Arg` declarations of the
-registered leaves and of the composites and decorators, so the listing cannot drift from
-what the loader accepts.
+Everything here is generated from the :class:`~bt_search.language.args.Arg` declarations
+of the registered leaves and of the node-type table (composites, decorators, subtree), so
+the listing cannot drift from what the loader accepts.
 """
 
 from __future__ import annotations
@@ -10,8 +10,10 @@ from __future__ import annotations
 import inspect
 import textwrap
 
-from bt_search.leaf import Arg, Leaf, registry, type_label
-from bt_search.loader import COMPOSITES, DECORATORS, SUBTREE, NodeSpec
+from bt_search.language.args import Arg, type_label
+from bt_search.language.leaf import Leaf
+from bt_search.language.nodes import NODE_TYPES, NodeSpec
+from bt_search.language.registry import registry
 
 __all__ = ["leaves_markdown", "leaves_reference"]
 
@@ -111,14 +113,15 @@ def leaves_reference() -> str:
     """Every node type and registered leaf with its arguments, readable in a terminal."""
     lines = ["The bt_search tree language", ""]
     lines.extend(_wrap(_INTRO, 0))
-    for title, specs in (
-        ("COMPOSITES", list(COMPOSITES.values())),
-        ("DECORATORS", list(DECORATORS.values())),
-        ("INCLUDES", [SUBTREE]),
+    for title, kind in (
+        ("COMPOSITES", "composite"),
+        ("DECORATORS", "decorator"),
+        ("INCLUDES", "subtree"),
     ):
         lines += ["", title]
-        for spec in specs:
-            lines.extend(_spec_block(spec))
+        for spec in NODE_TYPES.values():
+            if spec.kind == kind:
+                lines.extend(_spec_block(spec))
     lines += ["", "LEAVES"]
     leaves = registry()
     if not leaves:

@@ -10,35 +10,23 @@ from __future__ import annotations
 import py_trees
 import yaml
 
-from bt_search.leaf import Leaf, show_value
+from bt_search.language.args import show_value
+from bt_search.language.leaf import Leaf
+from bt_search.language.nodes import spec_of
 
 __all__ = ["ascii_tree", "dot_tree", "node_kind", "node_label", "node_type"]
 
 _D = py_trees.decorators
 _C = py_trees.composites
-_TYPES: tuple[tuple[type, str], ...] = (
-    (_C.Sequence, "sequence"),
-    (_C.Selector, "selector"),
-    (_C.Parallel, "parallel"),
-    (_D.Inverter, "inverter"),
-    (_D.SuccessIsRunning, "success_is_running"),
-    (_D.SuccessIsFailure, "success_is_failure"),
-    (_D.FailureIsSuccess, "failure_is_success"),
-    (_D.FailureIsRunning, "failure_is_running"),
-    (_D.RunningIsFailure, "running_is_failure"),
-    (_D.Retry, "retry"),
-    (_D.Repeat, "repeat"),
-    (_D.Timeout, "timeout"),
-)
 
 
 def node_type(b: py_trees.behaviour.Behaviour) -> str:
     """The YAML type of a behaviour (``sequence``, ``retry``, a leaf name, else its class)."""
     if isinstance(b, Leaf):
         return b.leaf_name
-    for cls, name in _TYPES:
-        if type(b) is cls:
-            return name
+    spec = spec_of(b)
+    if spec is not None:
+        return spec.type
     bt_type = getattr(b, "bt_type", None)
     return bt_type if isinstance(bt_type, str) else type(b).__name__
 
@@ -55,18 +43,9 @@ def node_kind(b: py_trees.behaviour.Behaviour) -> str:
 def _settings(b: py_trees.behaviour.Behaviour) -> str:
     """Composite/decorator settings or a leaf's given arguments, in YAML flow style."""
     pairs: list[tuple[str, object]] = []
-    if isinstance(b, _C.Sequence | _C.Selector):
-        if b.memory:
-            pairs.append(("memory", True))
-    elif isinstance(b, _C.Parallel):
-        one = isinstance(b.policy, py_trees.common.ParallelPolicy.SuccessOnOne)
-        pairs.append(("policy", "one" if one else "all"))
-    elif isinstance(b, _D.Retry):
-        pairs.append(("times", b.num_failures))
-    elif isinstance(b, _D.Repeat):
-        pairs.append(("times", b.num_success))
-    elif isinstance(b, _D.Timeout):
-        pairs.append(("seconds", b.duration))
+    spec = spec_of(b, exact=False)
+    if spec is not None:
+        pairs.extend(spec.settings(b))
     elif isinstance(b, Leaf):
         pairs.extend((k, v) for k, v in b.args.items() if k in b.given_args)
     if not pairs:

@@ -5,7 +5,7 @@ Blackboard keys (the only way leaves talk to each other):
 =============  =====================================  ==========================
 key            value                                  written by
 =============  =====================================  ==========================
-episode        bt_search.state.EpisodeState           the episode runner
+episode        bt_search.run.state.EpisodeState         the episode runner
 observation    primitives.types.Observation           observe
 masks          tuple[ObjectMask, ...] (visible ones)  segment, recognize_target
 target_id      int | None                             recognize_target

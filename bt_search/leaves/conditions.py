@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import py_trees
 
-from bt_search.leaf import Arg, Leaf
+from bt_search.language.args import Arg
+from bt_search.language.leaf import Leaf
 from bt_search.leaves.ranking import occluder_scores
 
 Status = py_trees.common.Status

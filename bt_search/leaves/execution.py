@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import py_trees
 
-from bt_search.leaf import Leaf
-from bt_search.state import StepRecord
+from bt_search.language.leaf import Leaf
+from bt_search.run.state import StepRecord
 
 Status = py_trees.common.Status
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import py_trees
 
-from bt_search.leaf import Arg, Leaf
-from bt_search.planning import GRASP_POLICIES, PLANNERS
+from bt_search.language.args import Arg
+from bt_search.language.leaf import Leaf
+from bt_search.run.planning import GRASP_POLICIES, PLANNERS
 
 OBJECT_FILTERS = ("all", "target", "others")
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import py_trees
 
-from bt_search.leaf import Arg, Leaf
-from bt_search.state import SearchError
+from bt_search.errors import SearchError
+from bt_search.language.args import Arg
+from bt_search.language.leaf import Leaf
 from primitives.types import ObjectMask
 
 Status = py_trees.common.Status

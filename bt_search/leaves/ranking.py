@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import py_trees
 
-from bt_search.leaf import Arg, Leaf
+from bt_search.language.args import Arg
+from bt_search.language.leaf import Leaf
 
 Status = py_trees.common.Status
 

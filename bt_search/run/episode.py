@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import py_trees
 
-from bt_search.leaf import Leaf
-from bt_search.loader import LoadedTree
-from bt_search.planning import GraspPlanner
-from bt_search.state import EpisodeState, StepRecord
+from bt_search.language.leaf import Leaf
+from bt_search.language.loader import LoadedTree
+from bt_search.run.planning import GraspPlanner
+from bt_search.run.state import EpisodeState, StepRecord
 
 Status = py_trees.common.Status
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bt_search.state import SearchError
+from bt_search.errors import PlannerUnavailableError
 from primitives.geometry import deproject_depth
 from primitives.grasp_database import GraspDatabase
 from primitives.grasp_parallel_jaw import ParallelJawSpec, plan_parallel_jaw
@@ -30,10 +30,6 @@ from primitives.types import Action, ObjectMask, Observation, Push
 
 GRASP_POLICIES = ("suction", "parallel_jaw")
 PLANNERS = ("auto", "mesh", "image")
-
-
-class PlannerUnavailableError(SearchError):
-    """A planner was asked for that this observation or build cannot provide."""
 
 
 def resolve_planner(planner: str, obs: Observation) -> str:

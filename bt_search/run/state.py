@@ -20,10 +20,6 @@ from primitives.types import Action
 FAILURE_MODES = ("no_action", "step_limit", "target_lost", "push_streak")
 
 
-class SearchError(RuntimeError):
-    """A tree asked for something this backend or build cannot do (reported, not a crash)."""
-
-
 @dataclass
 class StepRecord:
     """One executed action: what, on which object, how good, and what happened."""

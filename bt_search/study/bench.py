@@ -1,7 +1,7 @@
 """The benchmark: every tree on every heap, in parallel, resumable, with a report at the end.
 
 Work items are ``(tree file, heap source, index)``. A heap source is a dataset file
-(``bt_search.datasets.load_heaps``) or a generated set ``(size, count)`` whose heap ``i``
+(``bt_search.study.datasets.load_heaps``) or a generated set ``(size, count)`` whose heap ``i``
 comes from ``backend.generate_heap(size, heap_seed(seed, i))``. Work is handed out a heap
 at a time (a *unit*: every tree still to run on one heap), so a generated heap is made
 once, not once per tree. Each worker process owns one backend and one grasp planner and
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bt_search.workers import ONE_THREAD, one_thread_env
+from bt_search.study.results import RESULTS, item_key, read_results, result_keys, split_results
+from bt_search.study.workers import ONE_THREAD, one_thread_env
 
-RESULTS = "results.jsonl"
 BACKEND = "pybullet"
 
 
@@ -52,7 +52,7 @@ class HeapSource:
 
 
 def _heap_seed(dataset_seed: int, index: int) -> int:
-    from bt_search.datasets import heap_seed
+    from bt_search.study.datasets import heap_seed
 
     return heap_seed(dataset_seed, index)
 
@@ -71,7 +71,7 @@ def resolve_sources(heap_sources: Iterable[Any], seed: int) -> list[HeapSource]:
         if isinstance(src, HeapSource):
             out.append(src)
         elif isinstance(src, str | Path):
-            from bt_search.datasets import load_heaps
+            from bt_search.study.datasets import load_heaps
 
             dataset = load_heaps(src)
             out.append(HeapSource(str(src), len(dataset.heaps), path=str(src)))
@@ -123,63 +123,6 @@ def work_units(items: Sequence[dict]) -> list[list[dict]]:
     return list(units.values())
 
 
-def _keys(item: dict) -> dict:
-    """The fields of a work item that every result line of it repeats."""
-    return {k: item[k] for k in ("tree_file", "heap_file", "index")}
-
-
-def item_key(record: dict) -> tuple[str, str, int]:
-    """The resume key of a work item or a result line."""
-    return (record["tree_file"], record["heap_file"], int(record["index"]))
-
-
-# -- results.jsonl --------------------------------------------------------------------------
-def read_results(path: Path, repair: bool = False) -> list[dict]:
-    """Every complete JSON line of ``path`` (results and error lines), in file order.
-
-    A truncated or unreadable line (a crash mid-write) is skipped; with ``repair`` the file
-    is rewritten atomically without it, so later appends start on a clean line.
-    """
-    if not path.exists():
-        return []
-    raw = path.read_bytes()
-    lines, bad = [], False
-    for chunk in raw.split(b"\n"):
-        if not chunk.strip():
-            continue
-        try:
-            rec = json.loads(chunk)
-            if not isinstance(rec, dict) or "tree_file" not in rec:
-                raise ValueError
-            lines.append(rec)
-        except ValueError:
-            bad = True
-    if raw and not raw.endswith(b"\n"):
-        bad = True
-    if repair and bad:
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "w") as fh:
-            for rec in lines:
-                fh.write(json.dumps(rec) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    return lines
-
-
-def split_results(lines: list[dict]) -> tuple[list[dict], list[dict]]:
-    """(results, errors): one result per key (the first); errors only for keys without one."""
-    results: dict[tuple, dict] = {}
-    errors: dict[tuple, dict] = {}
-    for rec in lines:
-        k = item_key(rec)
-        if "error" in rec:
-            errors[k] = rec
-        else:
-            results.setdefault(k, rec)
-    return list(results.values()), [e for k, e in errors.items() if k not in results]
-
-
 # -- worker side ----------------------------------------------------------------------------
 _WORKER: dict[str, Any] = {}
 
@@ -190,7 +133,7 @@ def _init_worker(overrides: list[str]) -> None:
     import warnings
 
     from backends import get_backend
-    from bt_search.planning import GraspPlanner
+    from bt_search.run.planning import GraspPlanner
     from primitives.cache import cache_dir
 
     warnings.simplefilter("ignore")
@@ -210,7 +153,7 @@ def _heap_for(item: dict):
     if item["path"] is not None:
         datasets = _WORKER["datasets"]
         if item["path"] not in datasets:
-            from bt_search.datasets import load_heaps
+            from bt_search.study.datasets import load_heaps
 
             datasets[item["path"]] = load_heaps(item["path"]).heaps
         return datasets[item["path"]][item["index"]]
@@ -223,8 +166,9 @@ def run_unit(items: list[dict]) -> list[dict]:
     The heap is loaded or generated once; the first record of a generated heap carries
     the generation time as ``heap_s``.
     """
-    from bt_search.episode import run_episode
-    from bt_search.loader import load_tree, parse_overrides
+    from bt_search.language.loader import load_tree
+    from bt_search.language.params import parse_overrides
+    from bt_search.run.episode import run_episode
 
     t0 = time.perf_counter()
     heap, heap_error = None, None
@@ -236,7 +180,7 @@ def run_unit(items: list[dict]) -> list[dict]:
     records = []
     for n, item in enumerate(items):
         t1 = time.perf_counter()
-        keys = _keys(item)
+        keys = result_keys(item)
         try:
             if heap_error is not None:
                 record = {**keys, "error": heap_error[0], "traceback": heap_error[1]}
@@ -284,7 +228,7 @@ def _ray_task(unit: list[dict], overrides: list[str]) -> list[dict]:
 def _lost(unit: list[dict], why: str) -> Iterator[dict]:
     """Error records for every item of a unit whose worker died."""
     for item in unit:
-        yield {**_keys(item), "error": why}
+        yield {**result_keys(item), "error": why}
 
 
 def _pool_results(units: list[list[dict]], workers: int, overrides: list[str]) -> Iterator[dict]:
@@ -396,8 +340,9 @@ def run_bench(
     from tqdm import tqdm
 
     from bt_search.errors import UsageError
-    from bt_search.loader import load_tree, parse_overrides
-    from bt_search.report import write_report
+    from bt_search.language.loader import load_tree
+    from bt_search.language.params import parse_overrides
+    from bt_search.study.report import write_report
 
     overrides = list(overrides or [])
     workers = (os.cpu_count() or 1) if workers is None else workers

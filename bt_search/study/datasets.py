@@ -33,23 +33,13 @@ from typing import IO, Any
 import numpy as np
 
 from backends.pybullet.heaps import Heap
-from bt_search.workers import one_thread_env
+from bt_search.errors import DatasetError
+from bt_search.study.workers import one_thread_env
 
 FORMAT = "bt_search.heaps"
 VERSION = 1
 
 _HEAP_KEYS = ("index", "seed", "models", "poses", "target")
-
-
-class DatasetError(Exception):
-    """A dataset file that cannot be read: ``str()`` is ``"FILE: what is wrong"``."""
-
-    def __init__(self, path: str | Path, message: str, line: int | None = None) -> None:
-        self.path = str(path)
-        self.line = line
-        self.message = message
-        where = f"{self.path}: line {line}: " if line is not None else f"{self.path}: "
-        super().__init__(where + message)
 
 
 @dataclass

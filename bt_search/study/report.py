@@ -344,7 +344,7 @@ def write_report(
 
 def rebuild_report(out_dir: Path) -> Path:
     """Rebuild the report from ``out_dir/results.jsonl`` alone (wall time and workers unknown)."""
-    from bt_search.bench import RESULTS, read_results, split_results
+    from bt_search.study.results import RESULTS, read_results, split_results
 
     path = Path(out_dir) / RESULTS
     if not path.exists():

@@ -1,0 +1,158 @@
+"""``bt-search run`` and ``bt-search demo``: one episode, its result and pictures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from bt_search.cli.common import TREES_DIR, heap_size_arg, make_backend, seed_arg
+from primitives.cache import cache_dir
+
+
+def run_one(
+    file: str | Path,
+    heap_size: int,
+    seed: int,
+    overrides: list[str],
+    backend_name: str = "pybullet",
+    out: Path | None = None,
+    capture_tree: bool = False,
+):
+    """Load, generate the heap, run; returns (result, final tree text, pictures dir)."""
+    import py_trees
+
+    from bt_search.language.loader import load_tree
+    from bt_search.language.params import parse_overrides
+    from bt_search.language.render import ascii_tree
+    from bt_search.run.episode import run_episode
+    from bt_search.run.planning import GraspPlanner
+    from bt_search.watch.pictures import contact_sheet, draw_observation, write_png
+
+    tree = load_tree(file, parse_overrides(overrides))
+    backend = make_backend(backend_name, heap_size)
+    try:
+        heap = backend.generate_heap(heap_size, seed)
+        planner = GraspPlanner(cache_dir=cache_dir())
+        frames: list = []
+        first: dict = {}
+        texts: dict[str, str] = {"tree": "", "previous": ""}
+
+        def on_tick(bt, status) -> None:
+            episode = py_trees.blackboard.Blackboard.get("/episode")
+            obs = py_trees.blackboard.Blackboard.get("/observation")
+            first.setdefault("obs", obs)
+            if out is not None and len(episode.steps) > len(frames):
+                frames.append((obs, episode.steps[-1]))
+            if capture_tree:
+                text = ascii_tree(bt.root, show_status=True)
+                if status == py_trees.common.Status.SUCCESS and texts["previous"]:
+                    # the final tick only checks target_extracted: show the timestep before it
+                    head = "\n".join(text.splitlines()[:2])
+                    text = f"{texts['previous']}\nnext tick (the episode ends):\n{head}"
+                texts["previous"], texts["tree"] = text, text
+
+        result = run_episode(tree, backend, heap, seed, planner=planner, on_tick=on_tick)
+        if out is not None:
+            after = backend.observe()  # the backend is left in the episode's final state
+            before = first.get("obs") or after
+            write_png(
+                out / "before.png", draw_observation(before, caption="before: target outlined")
+            )
+            images = []
+            for i, (obs, step) in enumerate(frames, 1):
+                cap = (
+                    f"{i}: {step.primitive} on {step.object} q={step.quality:.2f} -> {step.outcome}"
+                )
+                img = draw_observation(obs, action=step.action, caption=cap)
+                write_png(out / "steps" / f"step_{i:02d}.png", img)
+                images.append(img)
+            verdict = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
+            write_png(out / "after.png", draw_observation(after, caption=f"after: {verdict}"))
+            if images:
+                write_png(out / "episode.png", contact_sheet(images))
+            (out / "result.json").write_text(json.dumps(result.to_json(), indent=2) + "\n")
+        return result, texts["tree"]
+    finally:
+        backend.close()
+
+
+def _print_result(result, out: Path | None) -> None:
+    counts = ", ".join(f"{v} {k}" for k, v in result.action_counts().items() if v)
+    verdict = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
+    vis = result.target_visible_fraction
+    print(
+        f"{result.tree} on a {result.heap_size}-object heap (seed {result.seed}): "
+        f"{verdict} in {result.n_actions} action{'' if result.n_actions == 1 else 's'}"
+        + (f" ({counts})" if counts else "")
+    )
+    if vis is not None:
+        print(f"target: object {result.target}, {100 * vis:.0f}% visible at the start")
+    for i, s in enumerate(result.steps, 1):
+        mark = " [target]" if s.target else ""
+        print(
+            f"  {i:2d}. {s.primitive:12s} object {s.object:2d}{mark:9s} q={s.quality:.2f} "
+            f"v_t={s.v_t:.2f} R={s.reward:+.2f}  {s.outcome}"
+        )
+    if not result.success:
+        print(f"failed: {result.failure_message}")
+    t = result.timing
+    print(
+        f"time {t['total']:.2f} s (physics {t['physics']:.2f}, rendering {t['rendering']:.2f}, "
+        f"planning {t['planning']:.2f}, perception {t['perception']:.2f}, tree {t['tree']:.3f})"
+    )
+    if out is not None:
+        print(f"pictures: {out}/before.png, {out}/after.png, {out}/episode.png, {out}/steps/")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else None
+    result, _ = run_one(args.file, args.heap_size, args.seed, args.set or [], args.backend, out)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        _print_result(result, out)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    tree_file = TREES_DIR / "largest_first_push.yaml"
+    shown = tree_file.relative_to(Path.cwd()) if tree_file.is_relative_to(Path.cwd()) else tree_file
+    print(
+        f"Largest-First + Pushing ({shown}) on a {args.heap_size}-object heap, seed {args.seed}\n"
+    )
+    result, final_tree = run_one(
+        tree_file, args.heap_size, args.seed, [], "pybullet", out, capture_tree=True
+    )
+    print("The tree after its last tick:")
+    print(final_tree)
+    print()
+    _print_result(result, out)
+    return 0
+
+
+def add_run_commands(sub: argparse._SubParsersAction) -> None:
+    """Add ``run`` and ``demo`` to the ``bt-search`` subcommands."""
+
+    def episode_args(q: argparse.ArgumentParser, default_out: str | None) -> None:
+        q.add_argument("--heap-size", type=heap_size_arg, default=15, metavar="N")
+        q.add_argument("--seed", type=seed_arg, default=0, metavar="S")
+        q.add_argument(
+            "--out",
+            default=default_out,
+            metavar="DIR",
+            help="save result.json and pictures of the bin here",
+        )
+
+    run = sub.add_parser("run", help="run one episode")
+    run.add_argument("file", metavar="FILE")
+    episode_args(run, None)
+    run.add_argument("--set", action="append", metavar="K=V", help="override a param")
+    run.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    run.add_argument("--backend", default="pybullet")
+    run.set_defaults(func=cmd_run)
+
+    d = sub.add_parser("demo", help="Largest-First + Pushing on a 15-object heap, with pictures")
+    episode_args(d, "runs/demo")
+    d.set_defaults(func=cmd_demo)

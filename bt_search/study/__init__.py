@@ -1,0 +1,8 @@
+"""The study: many episodes on many heaps, and what they add up to.
+
+- ``datasets``: heap datasets (generate, save, load; the file format);
+- ``results``: the ``results.jsonl`` file of a bench (read, repair, resume keys);
+- ``bench``: every tree on every heap, in parallel worker processes, resumable;
+- ``report``: the paper's tables and figures from the results;
+- ``workers``: the environment of worker processes.
+"""

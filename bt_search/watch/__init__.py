@@ -1,0 +1,1 @@
+"""Watching searches: pictures of the bin (``pictures``); traces and replays come here too."""
