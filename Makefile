@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: demo test test-slow lint bench clean lock
+.PHONY: demo test test-slow lint bench clean lock docs
 
 # Exact versions from requirements.lock (torch first: the CPU build on this disk), then the
 # project itself without resolving anything again.
@@ -43,6 +43,10 @@ test: lint
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(JOBS) -m slow || [ $$? -eq 5 ]  # 5: no slow test yet
+
+# docs/leaves.md from the leaves' declarations (tests/test_docs.py fails when it is stale)
+docs: $(STAMP)
+	$(BIN)/bt-search leaves --markdown > docs/leaves.md
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/foundation.py

@@ -846,5 +846,7 @@ def test_leaves_reference_lists_every_leaf_and_node_type() -> None:
     assert "limit: int = null" in text
     assert "reads: dummy_value; writes: dummy_value" in text
     assert all(len(line) <= 100 for line in text.splitlines())
-    md = leaves_markdown()
-    assert "## `dummy_config`" in md and "| `count` | `int` | required |" in md
+    md = leaves_markdown()  # docs/leaves.md: the standard leaves only, wherever it is made
+    assert "## Leaves" in md and "dummy_config" not in md
+    md = leaves_markdown(["leaves_for_tests"], "t.yaml")  # bt-search leaves --markdown TREE
+    assert "### `dummy_config`" in md and "| `count` | `int` | required |" in md

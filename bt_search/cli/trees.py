@@ -25,9 +25,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_leaves(args: argparse.Namespace) -> int:
-    from bt_search.language.reference import leaves_reference
+    from bt_search.language.reference import leaves_markdown, leaves_reference
 
-    print(leaves_reference())
+    imports: list[str] = []
+    if args.tree is not None:
+        from bt_search.language.loader import load_tree
+
+        imports = load_tree(args.tree).imports  # imports the tree's leaf modules
+    make = leaves_markdown if args.markdown else leaves_reference
+    print(make(imports, args.tree or ""), end="")
     return 0
 
 
@@ -50,7 +56,16 @@ def add_tree_commands(sub: argparse._SubParsersAction) -> None:
     v.add_argument("files", nargs="+", metavar="FILE")
     v.set_defaults(func=cmd_validate)
 
-    lv = sub.add_parser("leaves", help="reference of every leaf and its arguments")
+    lv = sub.add_parser(
+        "leaves",
+        help="reference of every leaf and its arguments (TREE: also its imports' leaves)",
+    )
+    lv.add_argument(
+        "tree", nargs="?", metavar="TREE", help="also list the leaves this tree's imports bring in"
+    )
+    lv.add_argument(
+        "--markdown", action="store_true", help="as Markdown: docs/leaves.md (make docs)"
+    )
     lv.set_defaults(func=cmd_leaves)
 
     r = sub.add_parser("render", help="print a tree as text (-o tree.dot for Graphviz)")
