@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+# first: importing primitives pins the CPU kernels before numpy loads
+import primitives  # noqa: F401
+
+# isort: split
+
 from pathlib import Path
 
 import numpy as np
