@@ -9,6 +9,7 @@ once.
 
 from __future__ import annotations
 
+import difflib
 import time
 from collections.abc import Sequence
 from functools import partial
@@ -142,6 +143,29 @@ class PybulletBackend:
         self.world.clear()
         for oid, (key, pose) in enumerate(zip(models, poses, strict=True)):
             self.world.add_object(oid, self.object_set.model(key), pose[:3], pose[3:])
+
+    def check_heap(self, heap: Heap) -> None:
+        """Raise ValueError, saying which object and why, if ``heap`` cannot be loaded here:
+        a model not in this backend's object set, or a pose that is no resting pose (a
+        position more than 1 m from the bin, a quaternion not of unit length)."""
+        known = self.object_set.keys("all")
+        reach = max(self.bin.inner_size) / 2 + 1.0
+        for i, (key, pose) in enumerate(zip(heap.models, heap.poses, strict=True)):
+            if key not in known:
+                msg = f"object {i}: unknown object model {key!r}"
+                close = difflib.get_close_matches(key, known, n=1)
+                raise ValueError(msg + (f"; did you mean {close[0]!r}?" if close else ""))
+            x, y, z = (float(v) for v in pose[:3])
+            if max(abs(x), abs(y)) > reach or not -0.1 <= z <= 1.0:
+                raise ValueError(
+                    f"object {i} ({key}): position ({x:.3f}, {y:.3f}, {z:.3f}) m is not in "
+                    "the bin's world"
+                )
+            norm = float(np.sqrt(np.sum(pose[3:] * pose[3:])))
+            if abs(norm - 1.0) > 1e-6:
+                raise ValueError(
+                    f"object {i} ({key}): orientation quaternion has length {norm:.6g}, not 1"
+                )
 
     # ---- Backend protocol --------------------------------------------------------------
 

@@ -19,6 +19,7 @@ from bt_search.cli.common import EXIT_USAGE, heap_size_arg, int_arg, make_backen
 from bt_search.errors import DatasetError, UsageError
 from bt_search.study.datasets import (
     HeapDataset,
+    check_heaps,
     dataset_meta,
     generate_heaps,
     heap_seed,
@@ -51,8 +52,14 @@ def _reported(func: Any) -> Any:
 
 
 def _load(file: str) -> HeapDataset:
+    """The dataset in ``file``, every heap checked against its backend's models and world."""
     try:
-        return load_heaps(file)
+        ds = load_heaps(file)
+        backend = make_backend(str(ds.meta.get("backend", "pybullet")))
+        try:
+            return check_heaps(ds, backend)
+        finally:
+            backend.close()
     except DatasetError as e:
         raise _usage_error(str(e)) from None
 

@@ -287,6 +287,21 @@ def load_heaps(path: str | Path) -> HeapDataset:
     return HeapDataset(path=path, heaps=heaps, meta=header)
 
 
+def check_heaps(dataset: HeapDataset, backend: Any) -> HeapDataset:
+    """Raise :class:`DatasetError` naming the file, the line and the object if a heap of
+    ``dataset`` cannot be loaded into ``backend`` (an unknown model, a pose that is no
+    resting pose: ``backend.check_heap``); returns ``dataset``. Run before any episode."""
+    check = getattr(backend, "check_heap", None)
+    if check is None:
+        return dataset
+    for i, heap in enumerate(dataset.heaps):
+        try:
+            check(heap)
+        except ValueError as e:
+            raise DatasetError(dataset.path, f"heap {i}: {e}", line=i + 2) from None
+    return dataset
+
+
 def _parse_header(path: Path, text: str) -> dict[str, Any]:
     try:
         header = json.loads(text)
