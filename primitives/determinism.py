@@ -213,6 +213,19 @@ def environment() -> dict[str, Any]:
     return env
 
 
+def describe(env: dict[str, Any] | None) -> str:
+    """One line for a person: versions, kernels, lock and commit of a stamp."""
+    if not env:
+        return "no environment stamp (made before stamps were kept)"
+    libs = ", ".join(f"{k} {env[k]}" for k in ("numpy", "scipy", "pybullet") if env.get(k))
+    kernels = "kernels pinned" if env.get("pinned") else "native kernels (not pinned)"
+    commit = (env.get("commit") or "no commit")[:10] + (" (dirty)" if env.get("dirty") else "")
+    return (
+        f"Python {env.get('python')}, {libs}; {env.get('cpu')}; {kernels}; "
+        f"lock {env.get('lock') or 'none'}; commit {commit}"
+    )
+
+
 def exact_match_promised(a: dict[str, Any] | None, b: dict[str, Any] | None) -> str | None:
     """None if records stamped ``a`` and ``b`` are promised identical (same code assumed),
     else why not: an unpinned or dirty side, or another lock or Python."""

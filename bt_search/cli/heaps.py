@@ -26,6 +26,7 @@ from bt_search.study.datasets import (
     load_heaps,
     save_heaps,
 )
+from primitives.determinism import describe
 
 
 class _HeapsError(Exception):
@@ -106,6 +107,7 @@ def _summary(ds: HeapDataset, file: str) -> None:
     )
     if extra:
         print(f"  {extra}")
+    print(f"  made with {describe(m.get('environment'))}")
     size_text = ", ".join(map(str, sizes)) if sizes else str(m.get("heap_size"))
     print(f"  {len(heaps)} heaps of {size_text} objects")
     if heaps:

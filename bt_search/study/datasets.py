@@ -5,7 +5,8 @@ object per line, each line ending in ``\\n``.
 
 - line 1, the header: ``{"format": "bt_search.heaps", "version": 1, "count": K,
   "heap_size": N, "seed": S, "backend": "pybullet", "created_with": "bt_search 0.1.0",
-  "object_set_size": M, "split": "all", ...}``;
+  "object_set_size": M, "split": "all", "environment": {...}, ...}`` (``environment``:
+  where the heaps were made, :func:`primitives.determinism.environment`);
 - lines 2..K+1, one heap each: :meth:`Heap.to_dict` plus ``"index"`` (0-based, in order).
   Floats are written with ``repr`` precision, so poses load back bit for bit.
 
@@ -35,6 +36,7 @@ import numpy as np
 from backends.pybullet.heaps import Heap
 from bt_search.errors import DatasetError
 from bt_search.study.workers import one_thread_env
+from primitives.determinism import environment
 
 FORMAT = "bt_search.heaps"
 VERSION = 1
@@ -137,6 +139,7 @@ def dataset_meta(backend: Any, size: int, seed: int) -> dict[str, Any]:
         "seed": int(seed),
         "backend": getattr(backend, "name", type(backend).__name__),
         "created_with": f"bt_search {__version__}",
+        "environment": environment(),
     }
     object_set = getattr(backend, "object_set", None)
     if object_set is not None:
