@@ -26,6 +26,7 @@ import os
 import platform
 import subprocess
 import sys
+import warnings
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,7 @@ VERSIONED = {
     "py_trees": "py_trees",
 }
 
-_state: dict[str, bool] = {"requested": False, "too_late": False}
+_state: dict[str, bool] = {"warned": False}
 
 
 def _x86() -> bool:
@@ -60,22 +61,41 @@ def _x86() -> bool:
 def pin_cpu(environ: Any = None) -> bool:
     """Ask numpy and OpenBLAS for machine-independent kernels (see the module docstring).
 
-    Changes ``environ`` (default ``os.environ``, so child processes inherit the pin).
-    Returns whether the pin was requested; it only takes effect if numpy is not yet
-    imported in this process. Idempotent.
+    Sets the variables in ``environ`` (default ``os.environ``, so child processes inherit
+    the pin) and returns True. If numpy is already loaded in this process with other
+    kernels, it is too late: the environment is left alone (so worker processes compute
+    as this one does), a warning says how to fix it, and False is returned.
     """
     env = os.environ if environ is None else environ
-    if env.get(NATIVE_ENV, "") not in ("", "0") or not _x86():
+    native = env.get(NATIVE_ENV, os.environ.get(NATIVE_ENV, ""))
+    if native not in ("", "0") or not _x86():
+        return False
+    if environ is None and "numpy" in sys.modules:
+        if is_pinned():
+            return True  # loaded with the pin already (a worker that inherited it)
+        if not _state["warned"]:
+            _state["warned"] = True
+            warnings.warn(
+                "bt_search: numpy was imported before bt_search, so its CPU kernels are "
+                "not pinned and results may differ between machines; import bt_search (or "
+                f"primitives) first, or set {NATIVE_ENV}=1 to accept native kernels",
+                RuntimeWarning,
+                stacklevel=3,
+            )
         return False
     disabled = env.get("NPY_DISABLE_CPU_FEATURES", "").replace(",", " ").split()
     env["NPY_DISABLE_CPU_FEATURES"] = " ".join(dict.fromkeys([*disabled, *NUMPY_DISPATCH]))
     env["OPENBLAS_CORETYPE"] = OPENBLAS_CORE
     for var in ONE_THREAD_VARS:
         env.setdefault(var, "1")
-    if environ is None:
-        _state["requested"] = True
-        _state["too_late"] = _state["too_late"] or "numpy" in sys.modules
     return True
+
+
+def pinned_environment() -> dict[str, str]:
+    """The variables a process needs in its environment at start to run pinned (for
+    workers that load numpy before our code does, such as Ray's); empty if unpinned."""
+    env: dict[str, str] = {}
+    return env if pin_cpu(env) else {}
 
 
 def _version(dist: str) -> str | None:
