@@ -7,7 +7,14 @@ generated here and searched by all six trees of the study, into a temporary dire
 Prints the wall time of each phase, whether every episode reproduces the study's record
 of it (results identical, timings aside), and the worker time of those episodes now
 against their worker time in the study: the check for a change that should only make
-things faster. Needs ``results/paper_study/results.jsonl`` (``gunzip -k`` the .gz).
+things faster.
+
+Records are promised identical only where their ``environment`` stamps allow it (both
+pinned, the same lock and Python, neither made from a dirty tree:
+``primitives.determinism.exact_match_promised``). Where that promise does not hold, the
+script says why and judges statistically instead: per tree and N, success rate and
+mean actions (over successes) within 3 standard errors of the study's on the same heaps.
+Needs ``results/paper_study/results.jsonl`` (``gunzip -k`` the .gz).
 Not a test. ``--count 100`` takes about 10 minutes on 2 cores.
 """
 
@@ -15,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import tempfile
 import time
@@ -25,6 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bt_search.study.bench import run_bench  # noqa: E402
+from primitives.determinism import describe, environment, exact_match_promised  # noqa: E402
 
 STUDY = ROOT / "results" / "paper_study"
 TREES = [
@@ -39,6 +48,7 @@ TREES = [
     )
 ]
 VOLATILE = {
+    "environment",
     "timing",
     "wall_s",
     "worker",
@@ -47,6 +57,7 @@ VOLATILE = {
     "heap_file",
     "heap_s",
     "tree_file",
+    "params",  # records carry their params since issue 15; the study's do not
 }
 
 
@@ -58,6 +69,34 @@ def _clean(r: dict) -> dict:
     return {k: v for k, v in r.items() if k not in VOLATILE}
 
 
+def _stats(records: list[dict]) -> tuple[float, float, float, float]:
+    """(success rate, its standard error, mean actions over successes, its standard error)."""
+    n = len(records)
+    wins = [r["n_actions"] for r in records if r["success"]]
+    p = len(wins) / n if n else 0.0
+    se_p = math.sqrt(p * (1 - p) / n) if n else 0.0
+    mean = sum(wins) / len(wins) if wins else 0.0
+    var = sum((a - mean) ** 2 for a in wins) / (len(wins) - 1) if len(wins) > 1 else 0.0
+    return p, se_p, mean, math.sqrt(var / len(wins)) if wins else 0.0
+
+
+def statistical_verdict(now: list[dict], then: list[dict]) -> list[str]:
+    """Per tree: whether success and mean actions agree within 3 standard errors."""
+    lines = []
+    for tree in sorted({r["tree"] for r in now}):
+        a = _stats([r for r in now if r["tree"] == tree])
+        b = _stats([r for r in then if r["tree"] == tree])
+        dp, sp = abs(a[0] - b[0]), 3 * math.hypot(a[1], b[1])
+        dm, sm = abs(a[2] - b[2]), 3 * math.hypot(a[3], b[3])
+        ok = dp <= sp + 1e-12 and dm <= sm + 1e-12
+        lines.append(
+            f"   {tree}: success {100 * a[0]:.1f}% vs {100 * b[0]:.1f}% (|diff| "
+            f"{100 * dp:.1f} <= {100 * sp:.1f}?), mean actions {a[2]:.2f} vs {b[2]:.2f} "
+            f"(|diff| {dm:.2f} <= {sm:.2f}?): {'agree' if ok else 'DIFFER'}"
+        )
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=100)
@@ -67,6 +106,9 @@ def main() -> None:
     if not study_file.is_file():
         sys.exit(f"{study_file}: missing; gunzip -k {study_file}.gz first")
     study = {_key(r): r for r in map(json.loads, study_file.read_text().splitlines())}
+    here = environment()
+    print(f"now:   {describe(here)}")
+    print(f"study: {describe(next(iter(study.values())).get('environment'))}")
     with tempfile.TemporaryDirectory(prefix="study_subset_") as tmp:
         for n in (10, 15, 20):
             out = Path(tmp) / f"n{n}"
@@ -77,9 +119,16 @@ def main() -> None:
             now = then = heaps = 0.0
             split_now: Counter = Counter()
             split_then: Counter = Counter()
+            why_not: Counter = Counter()
+            new_records, old_records = [], []
             for line in (out / "results.jsonl").read_text().splitlines():
                 r = json.loads(line)
                 old = study[_key(r)]
+                new_records.append(r)
+                old_records.append(old)
+                why = exact_match_promised(r.get("environment"), old.get("environment"))
+                if why is not None:
+                    why_not[why] += 1
                 same += _clean(r) == _clean(old)
                 differ += _clean(r) != _clean(old)
                 now += r["wall_s"]
@@ -97,6 +146,13 @@ def main() -> None:
             print(
                 "   " + ", ".join(f"{k} {split_then[k]:.0f} -> {split_now[k]:.0f}" for k in parts)
             )
+            if why_not:
+                reasons = "; ".join(f"{w} ({k} records)" for w, k in why_not.items())
+                print(f"   exact reproduction is not promised here: {reasons}.")
+                print("   Judged statistically instead (3 standard errors, the same heaps):")
+                print("\n".join(statistical_verdict(new_records, old_records)))
+            elif differ:
+                print("   exact reproduction is promised here: every differing record is a change")
 
 
 if __name__ == "__main__":

@@ -64,15 +64,15 @@ MUTATIONS = [
     Mutation(
         "bench_workers_drop_set",
         "bt_search/study/bench.py",
-        "overrides=list(overrides),",
-        "overrides=[],",
+        "        overrides=list(overrides),\n        trees={},",
+        "        overrides=[],\n        trees={},",
         "bench worker processes silently drop the --set overrides",
     ),
     Mutation(
         "ray_tasks_drop_set",
         "bt_search/study/bench.py",
-        "        _init_worker(overrides)\n    return run_unit(unit)",
-        "        _init_worker([])\n    return run_unit(unit)",
+        "_WORKER.update(run=run, overrides=list(overrides),",
+        "_WORKER.update(run=run, overrides=[],",
         "Ray tasks silently drop the --set overrides",
     ),
     Mutation(
@@ -163,17 +163,24 @@ MUTATIONS = [
         "R_t = v_t - v_{t+1} instead of v_{t+1} - v_t",
     ),
     Mutation(
-        "bench_record_without_params",
+        "ray_worker_keeps_first_bench",
         "bt_search/study/bench.py",
-        '"params": _WORKER["params"][item["tree_file"]],',
+        'if _WORKER.get("run") != run:',
+        'if "run" not in _WORKER:',
+        "a Ray worker process Ray reuses keeps the previous bench's overrides and trees",
+    ),
+    Mutation(
+        "record_without_params",
+        "bt_search/run/episode.py",
+        "        params=dict(tree.params),\n",
         "",
-        "bench records do not say which params they ran with",
+        "records (bench, Ray, bt-search run --json) do not say which params they ran with",
     ),
     Mutation(
         "error_retry_appends",
         "bt_search/study/bench.py",
-        "if retried:\n        _drop_keys(results_path, retried)",
-        "if False:\n        _drop_keys(results_path, retried)",
+        "if retried:\n        drop_results(results_path, retried)",
+        "if False:\n        drop_results(results_path, retried)",
         "a retried episode's error line stays beside its new record (two lines a key)",
     ),
     Mutation(
@@ -193,8 +200,8 @@ MUTATIONS = [
     Mutation(
         "paper_push_limit",
         "trees/largest_first_push.yaml",
-        "push_limit: 3 ",
-        "push_limit: 4 ",
+        "push_limit: 3       #",
+        "push_limit: 4       #",
         "Largest-First + Pushing allows a 4th push in a row",
     ),
 ]

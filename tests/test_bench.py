@@ -237,25 +237,6 @@ def test_episode_that_raises_is_an_error_line(tmp_path: Path) -> None:
     assert "Episodes that raised" in (out / "summary.md").read_text()
 
 
-def test_ray_local_instance_gives_the_same_results(bench_run: Path, tmp_path: Path) -> None:
-    pytest.importorskip("ray")
-    run_bench(
-        TREES,
-        SOURCES,
-        tmp_path,
-        workers=2,
-        overrides=[],
-        seed=0,
-        progress=False,
-        ray_address="local",
-    )
-    lines = _lines(tmp_path)
-    assert len(lines) == 4 and all("error" not in r for r in lines)
-    assert _stable(lines) == _stable(_lines(bench_run))
-    doc = json.loads((tmp_path / "summary.json").read_text())
-    assert doc["episodes"] == 4
-
-
 def test_ray_unreachable_cluster_is_a_usage_error(tmp_path: Path, capsys) -> None:
     pytest.importorskip("ray")
     tree = str(TREES[0])

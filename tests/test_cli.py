@@ -20,7 +20,10 @@ def assert_one_line_error(p: subprocess.CompletedProcess, *needles: str) -> None
     assert p.returncode == 2, p.stderr
     assert "Traceback" not in p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) >= 1
+    # one error line, last; before it at most argparse's usage (its first line "usage:")
+    assert [ln for ln in lines if "error:" in ln] == lines[-1:], p.stderr
+    usage = lines[:-1]
+    assert not usage or (usage[0].startswith("usage: ") and "error" not in " ".join(usage))
     for n in needles:
         assert n in p.stderr, p.stderr
 

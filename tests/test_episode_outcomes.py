@@ -13,52 +13,17 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from conftest import ROOT, TREES
+from hand_heaps import GROUND_Z, RIM_X, A, B, C, D, hand_heap, lone_box, two_boxes
 
 import bt_search
-from backends.pybullet.heaps import Heap
-from primitives.geometry import matrix_to_quat
 
 TEST_TREES = Path(__file__).resolve().parent / "trees"
 BT_SEARCH = Path(sys.executable).with_name("bt-search")  # the venv's command
 
-A, B, C, D = (f"procedural/box_{i:03d}" for i in (0, 1, 2, 4))
-RIM_X = 0.205  # over the middle of the bin's +x wall (inner half-width 0.20, wall 1 cm)
-GROUND_Z = -0.05  # top of the ground slab outside the bin
 
-
-def _flat(backend, key: str, xy: tuple[float, float], z0: float = 0.0) -> list[float]:
-    """A pose resting box ``key`` on its largest face 1 mm above height ``z0`` at ``xy``,
-    its longest side along world x."""
-    m = backend.object_set.model(key)
-    iz, _, ix = np.argsort(m.extents)
-    R = np.zeros((3, 3))  # columns: world directions of the body axes
-    R[:, ix] = (1, 0, 0)
-    R[:, iz] = (0, 0, 1)
-    R[:, 3 - iz - ix] = (0, 1, 0)
-    if np.linalg.det(R) < 0:
-        R[:, 3 - iz - ix] *= -1
-    z = z0 - (m.mesh.vertices @ R.T)[:, 2].min() + 0.001
-    return [xy[0], xy[1], z, *matrix_to_quat(R)]
-
-
-def _heap(backend, objects: list[tuple], target: int) -> Heap:
-    """A heap of ``objects`` ((key, xy) or (key, xy, z0)) exactly where they are put."""
-    poses = [_flat(backend, key, *where) for key, *where in objects]
-    keys = tuple(o[0] for o in objects)
-    return Heap(
-        seed=0, models=keys, poses=poses, target=target, visible_fraction=(1.0,) * len(keys)
-    )
-
-
-def _two(backend) -> Heap:
-    """The target (0) left of the bin's centre, another box (1) near a corner."""
-    return _heap(backend, [(A, (0.05, 0.0)), (B, (-0.15, 0.1))], target=0)
-
-
-def _run(backend, planner, tree: str, heap: Heap, seed: int = 0, overrides=None, **kw):
+def _run(backend, planner, tree: str, heap, seed: int = 0, overrides=None, **kw):
     path = TEST_TREES / f"{tree}.yaml" if "/" not in tree else Path(tree)
     loaded = bt_search.load_tree(path, overrides)
     return bt_search.run_episode(loaded, backend, heap, seed=seed, planner=planner, **kw)
@@ -73,7 +38,7 @@ def _actions(r) -> list[tuple[str, int, str]]:
 
 def test_default_step_limit_is_2n(backend, planner):
     # push_target omits within_step_limit's args: per_object 2, so 2 x 2 objects = 4 steps
-    r = _run(backend, planner, "push_target", _two(backend))
+    r = _run(backend, planner, "push_target", two_boxes(backend))
     assert (r.success, r.failure_mode) == (False, "step_limit")
     assert r.failure_message == "within_step_limit: 4/4 timesteps"
     assert _actions(r) == [("push", 0, "moved")] * 4
@@ -81,13 +46,13 @@ def test_default_step_limit_is_2n(backend, planner):
 
 
 def test_a_fixed_step_limit(backend, planner):
-    r = _run(backend, planner, "push_streak", _two(backend), overrides={"steps": 2})
+    r = _run(backend, planner, "push_streak", two_boxes(backend), overrides={"steps": 2})
     assert (r.failure_mode, r.failure_message) == ("step_limit", "within_step_limit: 2/2 timesteps")
     assert _actions(r) == [("push", 0, "moved")] * 2
 
 
 def test_running_past_max_ticks_is_step_limit(backend, planner):
-    heap = _heap(backend, [(A, (0.0, 0.0))], target=0)
+    heap = lone_box(backend)
     r = _run(backend, planner, "observe_forever", heap, max_ticks=3)
     assert (r.success, r.failure_mode) == (False, "step_limit")
     assert r.failure_message == "still running after 3 ticks" and r.ticks == 3
@@ -102,7 +67,7 @@ def test_running_past_max_ticks_is_step_limit(backend, planner):
 def test_fourth_push_in_a_row_is_push_streak(backend, planner):
     # no grasp reaches t_thresh 1.5, so every timestep pushes; push_streak_below's default
     # max is 3. In the failing tick plan_grasp fails too: the last failing leaf names it.
-    r = _run(backend, planner, "push_streak", _two(backend))
+    r = _run(backend, planner, "push_streak", two_boxes(backend))
     assert (r.success, r.failure_mode) == (False, "push_streak")
     assert r.failure_message == "push_streak_below: 3 pushes in a row (limit)"
     assert _actions(r) == [("push", 0, "moved")] * 3
@@ -113,7 +78,7 @@ def test_success_after_a_push_and_a_grasp_resets_the_streak(backend, planner):
     # push_then_grasp pushes the target only when no push was the last action, else
     # grasps another object, else the target: push, grasp 1, push again (the grasp reset
     # the streak), then the target (the streak guard stops a second push in a row).
-    heap = _heap(backend, [(A, (0.08, 0.0)), (B, (-0.08, 0.0))], target=0)
+    heap = hand_heap(backend, [(A, (0.08, 0.0)), (B, (-0.08, 0.0))], target=0)
     r = _run(backend, planner, "push_then_grasp", heap)
     assert (r.success, r.failure_mode, r.failure_message) == (True, None, "")
     assert [(s.primitive == "push", s.object, s.outcome) for s in r.steps] == [
@@ -134,7 +99,7 @@ def test_target_dropped_out_of_the_bin_is_target_lost(backend, planner):
     # the target lies on the rim (its centre outside the bin's inner volume); grasping the
     # other box lets the heap settle, the backend removes what left the bin, and the next
     # timestep's target_in_bin fails
-    heap = _heap(backend, [(A, (-0.05, 0.0)), (B, (RIM_X, 0.0), 0.1)], target=1)
+    heap = hand_heap(backend, [(A, (-0.05, 0.0)), (B, (RIM_X, 0.0), 0.1)], target=1)
     r = _run(backend, planner, "grasp_others", heap)
     assert (r.success, r.failure_mode) == (False, "target_lost")
     assert r.failure_message == "target_in_bin: target left the bin"
@@ -146,7 +111,7 @@ def test_target_dropped_out_of_the_bin_is_target_lost(backend, planner):
 
 
 def test_no_grasp_reaching_the_threshold_is_no_action(backend, planner):
-    heap = _two(backend)
+    heap = two_boxes(backend)
     backend.reset(heap)
     obs = backend.observe()
     best = {i: planner.best_grasp(obs, i)[0].quality for i in (0, 1)}
@@ -166,7 +131,7 @@ def test_no_grasp_reaching_the_threshold_is_no_action(backend, planner):
 def test_no_valid_push_is_no_action(backend, planner):
     # a lone box at the bin's centre: pushed to a free point twice, the third push has
     # nowhere to go inside the bin (push_streak: t_thresh 1.5, so no grasp qualifies)
-    heap = _heap(backend, [(A, (0.0, 0.0))], target=0)
+    heap = lone_box(backend)
     r = _run(backend, planner, "push_streak", heap)
     assert (r.success, r.failure_mode) == (False, "no_action")
     assert r.failure_message.startswith("plan_push: no valid push (0: no collision-free push")
@@ -177,10 +142,10 @@ def test_target_recognition_uses_default_t_r(backend, planner):
     # see_target: recognize_target without a threshold (t_r 0.9), then target_visible.
     # A visible target scores 1 and is recognised; with the target out of view the others
     # score 0 and none may be taken for it; target_visible names no failure mode.
-    heap = _heap(backend, [(A, (0.0, 0.0))], target=0)
+    heap = lone_box(backend)
     r = _run(backend, planner, "see_target", heap)
     assert (r.success, r.failure_mode, r.ticks) == (True, None, 1)
-    hidden = _heap(backend, [(A, (0.0, 0.0)), (B, (0.8, 0.0), GROUND_Z)], target=1)
+    hidden = hand_heap(backend, [(A, (0.0, 0.0)), (B, (0.8, 0.0), GROUND_Z)], target=1)
     r = _run(backend, planner, "see_target", hidden)
     assert (r.success, r.failure_mode) == (False, "no_action")
     assert r.failure_message == "the tree failed without a named failure mode"
@@ -192,7 +157,7 @@ def test_target_recognition_uses_default_t_r(backend, planner):
 def test_random_policy_sequence_depends_on_the_seed(backend, planner):
     # four boxes apart, the target (2) among them: the Random policy grasps objects in
     # the order the episode's seeded shuffle gives
-    heap = _heap(
+    heap = hand_heap(
         backend,
         [(A, (-0.1, -0.07)), (B, (0.1, -0.07)), (C, (-0.1, 0.07)), (D, (0.1, 0.07))],
         target=2,
@@ -220,7 +185,7 @@ def test_run_command_applies_set(tmp_path):
     d = json.loads(out.stdout)
     assert (d["success"], d["failure_mode"], d["n_actions"]) == (False, "no_action", 0)
     assert d["failure_message"].startswith("plan_grasp: no grasp reaches its threshold on 3 ")
-    # TODO(params): the record says which params it ran with
+    assert d["params"] == {"t_thresh": 1.01, "t_r": 0.9, "steps_per_object": 2}
 
 
 @pytest.mark.parametrize("tree", ["push_target", "push_streak", "see_target"])

@@ -11,7 +11,20 @@ from conftest import OUR_TREES, PAPER_TREES, ROOT, TREES
 
 from bt_search.language.loader import load_tree
 from bt_search.run.episode import run_episode
-from bt_search.run.state import FAILURE_MODES
+
+S, J = "suction", "parallel_jaw"
+# what each tree does on generate_heap(5, seed=2) (target: object 1) with seed 2: the
+# objects it grasps, in order, every grasp lifting its object. Failure modes, pushes and
+# step limits are forced on hand-built heaps in test_episode_outcomes.py.
+EXPECTED = {
+    "random": [(S, 4), (S, 2), (J, 3), (J, 1)],
+    "preempted_random": [(S, 4), (S, 2), (J, 1)],
+    "preempted_random_push": [(S, 4), (S, 2), (J, 1)],
+    "largest_first": [(S, 0), (S, 2), (J, 1)],
+    "largest_first_push": [(S, 0), (S, 2), (J, 1)],
+    "occluders_first_push": [(S, 2), (J, 1)],
+    "singulate_first": [(S, 2), (J, 1)],
+}
 
 
 @pytest.mark.parametrize("name", PAPER_TREES + OUR_TREES)
@@ -20,11 +33,11 @@ def test_paper_tree_episode_ends_in_success_or_a_named_failure(name, backend, pl
     assert tree.name == name
     heap = backend.generate_heap(5, seed=2)
     r = run_episode(tree, backend, heap, seed=2, planner=planner)
-    assert r.success or r.failure_mode in FAILURE_MODES
-    assert r.n_actions <= 2 * 5
-    if r.success:
-        assert r.steps[-1].target and r.steps[-1].outcome == "lifted"
-        assert r.failure_mode is None
+    assert (r.success, r.failure_mode, r.failure_message) == (True, None, "")
+    assert [(s.primitive, s.object) for s in r.steps] == EXPECTED[name]
+    assert [s.outcome for s in r.steps] == ["lifted"] * r.n_actions
+    assert [s.target for s in r.steps] == [False] * (r.n_actions - 1) + [True]
+    assert r.target == heap.target == 1
     push_tree = "push_limit" in tree.params  # the trees with pushing declare a push limit
     t_thresh, t_high = tree.params["t_thresh"], tree.params.get("t_high", tree.params["t_thresh"])
     for s in r.steps:
@@ -39,6 +52,17 @@ def test_paper_tree_episode_ends_in_success_or_a_named_failure(name, backend, pl
     assert set(d["timing"]) >= {"total", "physics", "rendering", "planning", "tree"}
 
 
+@pytest.mark.parametrize("name", PAPER_TREES)
+def test_paper_trees_have_the_papers_params(name):
+    # the paper's simulation (Sec. V, appendix): t_thresh 0.15, t_r 0.9, 2N timesteps;
+    # with pushing t_high 0.30 for non-targets and a 4th push in a row failing
+    params = load_tree(TREES / f"{name}.yaml").params
+    paper = {"t_thresh": 0.15, "t_r": 0.9, "steps_per_object": 2}
+    if name.endswith("_push"):
+        paper.update(t_high=0.30, push_limit=3)
+    assert params == paper
+
+
 def test_rewards_follow_the_grasp_value(backend, planner):
     tree = load_tree(TREES / "largest_first.yaml")
     r = run_episode(tree, backend, backend.generate_heap(5, seed=4), seed=4, planner=planner)
@@ -49,12 +73,14 @@ def test_rewards_follow_the_grasp_value(backend, planner):
         assert last.reward == pytest.approx((1.0 if r.success else 0.0) - last.v_t)
 
 
-def test_step_limit_is_a_named_failure(backend, planner):
+def test_step_limit_param_allows_n_actions(backend, planner):
+    # Random on a heap of 5 (seed 6) needs all 5 grasps: one timestep per object is just
+    # enough (the guard lets the 5th action start, 4 < 5), the limit is never hit
+    heap = backend.generate_heap(5, seed=6)
     tree = load_tree(TREES / "random.yaml", {"steps_per_object": 1})
-    heap = backend.generate_heap(3, seed=0)
-    r = run_episode(tree, backend, heap, seed=0, planner=planner)
-    assert r.n_actions <= 3
-    assert r.success or r.failure_mode in ("step_limit", "no_action", "target_lost")
+    r = run_episode(tree, backend, heap, seed=6, planner=planner)
+    assert (r.success, r.n_actions) == (True, 5)
+    assert r.params["steps_per_object"] == 1
 
 
 def _run_json(*args: str) -> dict:
@@ -69,12 +95,16 @@ def _run_json(*args: str) -> dict:
 
 
 def test_same_seed_same_json_apart_from_timing(tmp_path):
-    args = (str(TREES / "preempted_random_push.yaml"), "--heap-size", "5", "--seed", "9")
+    # Random on this heap grasps all five objects in the order its seeded shuffles give,
+    # so the episode consumes randomness at every step
+    args = (str(TREES / "random.yaml"), "--heap-size", "5", "--seed", "9")
     a, b = _run_json(*args), _run_json(*args)
     for d in (a, b):
         d.pop("timing")
+        d.pop("environment", None)
     assert a == b
-    assert a["tree"] == "preempted_random_push" and a["seed"] == 9 and a["heap_size"] == 5
-    assert a["failure_mode"] in (None, *FAILURE_MODES)
+    assert a["tree"] == "random" and a["seed"] == 9 and a["heap_size"] == 5
+    assert (a["success"], a["failure_mode"], a["failure_message"]) == (True, None, "")
+    assert [s["object"] for s in a["steps"]] == [2, 0, 1, 4, 3]
     for step in a["steps"]:
         assert {"primitive", "object", "quality", "v_t", "reward", "outcome"} <= set(step)

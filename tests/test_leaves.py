@@ -59,17 +59,25 @@ def test_within_step_limit(episode_state):
     assert tick(leaf) == S.SUCCESS
     episode_state.steps.append(object())  # 10 = 2N
     assert tick(leaf) == S.FAILURE
-    assert leaf.FAILURE_MODE == "step_limit"
+    assert leaf.feedback_message == "10/10 timesteps"
     fixed = make("within_step_limit", max=20)
-    assert tick(fixed) == S.SUCCESS
+    assert tick(fixed) == S.SUCCESS and fixed.feedback_message == "10/20 timesteps"
+    default = make("within_step_limit")  # the paper's 2N
+    assert tick(default) == S.FAILURE and default.feedback_message == "10/10 timesteps"
+    episode_state.steps.pop()
+    assert tick(default) == S.SUCCESS and default.feedback_message == "9/10 timesteps"
 
 
 def test_push_streak_below(episode_state):
     leaf = make("push_streak_below", max=3)
+    default = make("push_streak_below")  # the paper's 3
     for streak, want in [(0, S.SUCCESS), (2, S.SUCCESS), (3, S.FAILURE)]:
         episode_state.push_streak = streak
         assert tick(leaf) == want
-    assert leaf.FAILURE_MODE == "push_streak"
+        assert tick(default) == want
+    assert default.feedback_message == "3 pushes in a row (limit)"
+    episode_state.push_streak = 2
+    assert tick(default) == S.SUCCESS and default.feedback_message == "2 pushes in a row"
 
 
 @pytest.mark.parametrize(
@@ -86,7 +94,8 @@ def test_target_conditions(episode_state, extracted, in_bin, want_extracted, wan
     assert tick(make("target_extracted", world)) == want_extracted
     leaf = make("target_in_bin", world)
     assert tick(leaf) == want_in_bin
-    assert leaf.FAILURE_MODE == "target_lost"
+    lost = want_in_bin == S.FAILURE
+    assert leaf.feedback_message == ("target left the bin" if lost else "target in the bin")
 
 
 def test_perception_and_ranking_on_a_real_heap(backend, planner, episode_state):
@@ -130,20 +139,23 @@ def test_plan_grasp_thresholds_and_execute(backend, planner, episode_state):
     # an impossible threshold: nothing qualifies -> FAILURE naming the best quality seen
     strict = make("plan_grasp", backend, planner, threshold=1.01)
     assert tick(strict) == S.FAILURE
-    assert "no" in strict.feedback_message
+    msg = "no grasp reaches its threshold on 5 objects (best 1.00 on object 4)"
+    assert strict.feedback_message == msg
     assert BB.get("/action") is None
     loose = make("plan_grasp", backend, planner, threshold=0.15, target_threshold=0.15)
     assert tick(loose) == S.SUCCESS
     action = BB.get("/action")
-    assert action.quality >= 0.15 and action.object_id in BB.get("/priority")
+    assert (action.primitive, action.object_id) == ("suction", 4)  # the target, ranked first
+    assert action.quality >= 0.15 and BB.get("/priority")[0] == 4 == heap.target
     n_before = backend.status().objects_in_bin
     execute = make("execute", backend, planner)
     assert tick(execute) == S.SUCCESS
     step = episode_state.steps[-1]
     assert step.primitive == action.primitive and step.object == action.object_id
-    assert BB.get("/result").outcome in ("lifted", "nothing", "collision", "dropped")
-    if BB.get("/result").outcome == "lifted":
-        assert backend.status().objects_in_bin == n_before - 1
+    assert BB.get("/result").outcome == "lifted"
+    assert execute.feedback_message == "suction on object 4: lifted (object 4 lifted out)"
+    assert backend.status().objects_in_bin == n_before - 1
+    assert backend.status().target_extracted
     assert episode_state.push_streak == 0
     # execute with nothing planned fails
     assert tick(make("execute", backend, planner)) == S.FAILURE
@@ -155,17 +167,14 @@ def test_plan_push_and_streak(backend, planner, episode_state):
     for name in ["observe", "segment", "recognize_target", "rank_objects"]:
         tick(make(name, backend, planner))
     seen = make("plan_push", backend, planner, center="visible")
-    assert tick(seen) in (S.SUCCESS, S.FAILURE)
+    assert tick(seen) == S.SUCCESS and seen.feedback_message == "push object 0"
     leaf = make("plan_push", backend, planner)
-    status = tick(leaf)
-    if status == S.SUCCESS:
-        push = BB.get("/action")
-        assert isinstance(push, Push) and push.quality == 1.0
-        assert tick(make("execute", backend, planner)) == S.SUCCESS
-        assert episode_state.push_streak == 1
-        assert episode_state.steps[-1].primitive == "push"
-    else:
-        assert "push" in leaf.feedback_message
+    assert tick(leaf) == S.SUCCESS and leaf.feedback_message == "push object 0"
+    push = BB.get("/action")
+    assert isinstance(push, Push) and push.quality == 1.0 and push.object_id == 0
+    assert tick(make("execute", backend, planner)) == S.SUCCESS
+    assert episode_state.push_streak == 1
+    assert episode_state.steps[-1].primitive == "push"
 
 
 def test_occluders_first_puts_what_lies_on_the_target_first(backend, episode_state):
@@ -195,15 +204,13 @@ def test_object_filters_of_the_planners(backend, planner, episode_state):
     for name in ["observe", "segment", "recognize_target", "rank_objects"]:
         tick(make(name, backend, planner))
     target = BB.get("/target_id")
+    assert target == 4
     others = make("plan_grasp", backend, planner, threshold=0.0, objects="others")
-    if tick(others) == S.SUCCESS:
-        assert BB.get("/action").object_id != target
+    assert tick(others) == S.SUCCESS and BB.get("/action").object_id == 3
     only = make("plan_grasp", backend, planner, threshold=0.0, objects="target")
-    status = tick(only)
-    if target is None:
-        assert status == S.FAILURE
-    elif status == S.SUCCESS:
-        assert BB.get("/action").object_id == target
+    assert tick(only) == S.SUCCESS and BB.get("/action").object_id == target
+    BB.set("/target_id", None)  # the target not recognised: nothing to grasp
+    assert tick(only) == S.FAILURE
 
 
 def test_skip_failed_passes_over_the_object_whose_grasp_just_failed(
@@ -222,10 +229,7 @@ def test_skip_failed_passes_over_the_object_whose_grasp_just_failed(
     memoryless = make("plan_grasp", backend, planner, threshold=0.0)
     assert tick(memoryless) == S.SUCCESS and BB.get("/action").object_id == first
     skipping = make("plan_grasp", backend, planner, threshold=0.0, skip_failed=True)
-    if tick(skipping) == S.SUCCESS:
-        assert BB.get("/action").object_id != first
-    else:
-        assert f"object {first} passed over" in skipping.feedback_message
+    assert (first, tick(skipping), BB.get("/action").object_id) == (4, S.SUCCESS, 3)
     # only a failure counts: after a lift (or a push) the object may be chosen again
     episode_state.steps[-1] = StepRecord("suction", first, 0.5, "lifted", 1.0, False)
     again = make("plan_grasp", backend, planner, threshold=0.0, skip_failed=True)
@@ -248,10 +252,9 @@ def test_avoid_failed_plans_elsewhere_on_the_object(backend, planner, episode_st
     avoiding = make("plan_grasp", backend, planner, threshold=0.0, avoid_failed=True)
     assert tick(avoiding) == S.SUCCESS
     g2 = BB.get("/action")
-    if g2.object_id == g.object_id and g2.primitive == g.primitive:
-        where2 = np.array(getattr(g2, "center", None) or g2.point)
-        assert np.linalg.norm(where2 - where) > 0.01
-    assert g2 != g
+    assert (g2.primitive, g2.object_id) == (g.primitive, g.object_id) == ("suction", 4)
+    where2 = np.array(getattr(g2, "center", None) or g2.point)
+    assert np.linalg.norm(where2 - where) > 0.01
     # a lift is not a failure: nothing is avoided after it
     episode_state.steps[-1] = StepRecord(
         g.primitive, g.object_id, g.quality, "lifted", 1.0, False, action=g

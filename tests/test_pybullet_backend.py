@@ -6,11 +6,12 @@ import json
 
 import numpy as np
 import pytest
+from hand_heaps import resting_pose
 
 from backends import get_backend
 from backends.base import Backend
 from backends.pybullet import Heap, PybulletBackend, rollouts
-from primitives.geometry import matrix_to_quat, project_points
+from primitives.geometry import project_points
 from primitives.types import ParallelJawGrasp, Push, SuctionGrasp
 
 
@@ -33,19 +34,7 @@ def _box(pb: PybulletBackend, pred) -> str:
 def _pose(pb: PybulletBackend, key: str, xy, up: str = "smallest", along_x: str = "middle"):
     """A 7-vector pose resting ``key`` on the floor at ``xy`` with its ``up`` extent vertical
     and its ``along_x`` extent along world x."""
-    m = pb.object_set.model(key)
-    order = np.argsort(m.extents)
-    name = {"smallest": order[0], "middle": order[1], "largest": order[2]}
-    iz, ix = name[up], name[along_x]
-    iy = 3 - iz - ix
-    R = np.zeros((3, 3))  # columns: world directions of the body axes
-    R[:, ix] = (1, 0, 0)
-    R[:, iz] = (0, 0, 1)
-    R[:, iy] = (0, 1, 0)
-    if np.linalg.det(R) < 0:
-        R[:, iy] *= -1
-    z = -(m.mesh.vertices @ R.T)[:, 2].min() + 0.001
-    return np.array([xy[0], xy[1], z, *matrix_to_quat(R)])
+    return resting_pose(pb, key, xy, up, along_x)
 
 
 def _lone(pb: PybulletBackend, key: str, **kw) -> Heap:

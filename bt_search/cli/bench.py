@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 from bt_search.cli.common import int_arg, seed_arg
@@ -19,6 +20,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """Run a benchmark (or rebuild a report with ``--report DIR``)."""
     from bt_search.study.bench import run_bench
     from bt_search.study.report import rebuild_report
+    from bt_search.study.results import RESULTS, read_results, split_results
 
     if args.report:
         if args.trees or args.heaps or args.heap_size or args.out:
@@ -59,7 +61,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(str(e)) from None
     print((out / "summary.md").read_text(), end="")
     print(f"wrote {out}/results.jsonl, summary.json, summary.md, *.png")
-    return 0
+    errors = split_results(read_results(out / RESULTS))[1]
+    if errors:  # run_bench listed them; the results file keeps every finished record
+        print(
+            f"bench: {len(errors)} episode(s) raised (run the same command again to retry them)",
+            file=sys.stderr,
+        )
+    return 1 if errors else 0
 
 
 def add_bench_commands(sub: argparse._SubParsersAction) -> None:

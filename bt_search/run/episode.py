@@ -53,6 +53,7 @@ class EpisodeResult:
     target: int | None = None
     target_visible_fraction: float | None = None
     ticks: int = 0
+    params: dict = field(default_factory=dict)  # the tree's params as it ran (--set applied)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -69,6 +70,7 @@ class EpisodeResult:
         return {
             "tree": self.tree,
             "seed": self.seed,
+            "params": self.params,
             "heap_size": self.heap_size,
             "success": self.success,
             "failure_mode": self.failure_mode,
@@ -170,6 +172,7 @@ def run_episode(
     vis = getattr(heap, "visible_fraction", None)
     return EpisodeResult(
         tree=tree.name,
+        params=dict(tree.params),
         seed=seed,
         heap_size=n,
         success=success,
@@ -178,8 +181,6 @@ def run_episode(
         steps=state.steps,
         timing=timing,
         target=target,
-        target_visible_fraction=(
-            float(vis[target]) if vis is not None and target is not None else None
-        ),
+        target_visible_fraction=(float(vis[target]) if vis and target is not None else None),
         ticks=ticks,
     )

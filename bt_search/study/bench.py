@@ -11,8 +11,9 @@ on (tree, overrides, heap), never on which worker ran it or in what order.
 The parent appends one JSON line per finished episode to ``OUT/results.jsonl`` (flushed
 and fsynced), so a killed run loses only the heaps in flight; running the same command
 again skips every key already there. An episode that raises is written as an error line
-(``"error": ...``), retried by the next run, and listed in the report; it never stops
-the run.
+(``"error": ...``), listed in the report and retried by the next run, whose record then
+replaces the error line (one line per episode); it never stops the run. A worker that
+dies mid-episode leaves error lines (``"worker failed: ..."``) for the heaps it had.
 """
 
 from __future__ import annotations
@@ -30,7 +31,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bt_search.study.results import RESULTS, item_key, read_results, result_keys, split_results
+from bt_search.study.results import (
+    RESULTS,
+    drop_results,
+    item_key,
+    read_results,
+    result_keys,
+    split_results,
+)
 from bt_search.study.workers import ONE_THREAD, one_thread_env
 
 BACKEND = "pybullet"
@@ -217,9 +225,14 @@ def run_unit(items: list[dict]) -> list[dict]:
     return records
 
 
-def _ray_task(unit: list[dict], overrides: list[str]) -> list[dict]:
+def _ray_task(unit: list[dict], overrides: list[str], run: str) -> list[dict]:
+    """One unit in a Ray worker process. Ray reuses its worker processes, also for the
+    next bench of the same driver (other overrides, rewritten files): the trees and
+    datasets a process has loaded serve only the bench ``run`` they were loaded for."""
     if not _WORKER:
-        _init_worker(overrides)
+        _init_worker([])
+    if _WORKER.get("run") != run:
+        _WORKER.update(run=run, overrides=list(overrides), trees={}, datasets={})
     return run_unit(unit)
 
 
@@ -307,7 +320,8 @@ def _ray_results(
         raise UsageError(f"--ray {address}: cannot connect to a Ray cluster ({e})") from None
     try:
         task = ray.remote(num_cpus=1)(_ray_task)
-        pending = {task.remote(unit, overrides): unit for unit in units}
+        run = f"{os.getpid()}:{time.time_ns()}"
+        pending = {task.remote(unit, overrides, run): unit for unit in units}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             unit = pending.pop(done[0])
@@ -334,8 +348,10 @@ def run_bench(
 
     ``heap_sources``: dataset files and/or ``(size, count)`` pairs (generated with
     ``heap_seed(seed, i)``). ``workers`` defaults to ``os.cpu_count()``. Already finished
-    keys in ``out_dir/results.jsonl`` are skipped. Every tree is loaded here first, so a
-    broken tree is a TreeError before any work starts.
+    keys in ``out_dir/results.jsonl`` are skipped; keys with an error line are run again
+    and their error lines replaced. Every tree is loaded here first, so a broken tree is a
+    TreeError before any work starts. Episodes that raise are error lines, not exceptions:
+    the caller reads them from the results (``bt-search bench`` then exits with status 1).
     """
     from tqdm import tqdm
 
@@ -364,9 +380,14 @@ def run_bench(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / RESULTS
-    done = {item_key(r) for r in read_results(results_path, repair=True) if "error" not in r}
+    finished = read_results(results_path, repair=True)
+    done = {item_key(r) for r in finished if "error" not in r}
     items = work_items([str(t) for t in trees], sources)
     todo = [it for it in items if item_key(it) not in done]
+    # episodes that raised last time run again; their error lines make way for the records
+    retried = {item_key(r) for r in finished if "error" in r} & {item_key(it) for it in todo}
+    if retried:
+        drop_results(results_path, retried)
 
     t0 = time.perf_counter()
     new_errors = 0

@@ -12,7 +12,7 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["RESULTS", "item_key", "read_results", "result_keys", "split_results"]
+__all__ = ["RESULTS", "drop_results", "item_key", "read_results", "result_keys", "split_results"]
 
 RESULTS = "results.jsonl"
 
@@ -50,14 +50,25 @@ def read_results(path: Path, repair: bool = False) -> list[dict]:
     if raw and not raw.endswith(b"\n"):
         bad = True
     if repair and bad:
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "w") as fh:
-            for rec in lines:
-                fh.write(json.dumps(rec) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        _rewrite(path, lines)
     return lines
+
+
+def _rewrite(path: Path, records: list[dict]) -> None:
+    """Replace ``path`` by ``records``, one line each, atomically (a crash keeps the old)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        for rec in records:
+            fh.write(json.dumps(rec) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def drop_results(path: Path, keys: set[tuple[str, str, int]]) -> None:
+    """Rewrite ``path`` without its lines of ``keys`` (the error lines of episodes about to
+    be retried, so that the retry's record replaces them: one line per episode)."""
+    _rewrite(path, [r for r in read_results(path) if item_key(r) not in keys])
 
 
 def split_results(lines: list[dict]) -> tuple[list[dict], list[dict]]:
