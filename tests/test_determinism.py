@@ -130,3 +130,14 @@ def test_numpy_imported_first_is_reported_unpinned():
     for key in ("python", "numpy", "scipy", "pybullet", "trimesh", "opencv", "torch"):
         assert stamp[key], key
     assert len(stamp["lock"]) == 16
+
+
+def test_bench_records_carry_their_environment(tmp_path):
+    from bt_search import run_bench
+
+    out = run_bench([ROOT / "trees" / "largest_first.yaml"], [(3, 1)], tmp_path, 1, [], seed=2)
+    (record,) = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    env = record["environment"]
+    assert env["pinned"] is True and env["cpu_dispatch"] == []
+    assert env["numpy"] and env["pybullet"] and len(env["lock"]) == 16
+    assert len(env["commit"]) == 40 and isinstance(env["dirty"], bool)

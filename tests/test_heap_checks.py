@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 
 from bt_search import generate_heaps, save_heaps
 
@@ -77,3 +78,16 @@ def test_a_good_file_passes(heap_file, capsys):
 
     assert main(["heaps", "show", str(heap_file)]) == 0
     assert "2 heaps of 3 objects" in capsys.readouterr().out
+
+
+def test_bench_refuses_a_bad_heap_before_any_episode(heap_file, tmp_path, capsys):
+    from bt_search.cli import main
+
+    bad = _broken(heap_file, tmp_path, 2, _misspell)
+    out = tmp_path / "bench"
+    tree = str(ROOT / "trees" / "largest_first.yaml")
+    assert main(["bench", tree, "--heaps", str(bad), "--out", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith(f"bt-search: error: {bad}: line 2: heap 0: object 1: unknown"), err
+    assert not (out / "results.jsonl").exists()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from bt_search.cli.common import TREES_DIR, heap_size_arg, make_backend, seed_arg
 from primitives.cache import cache_dir
+from primitives.determinism import environment
 
 
 def run_one(
@@ -71,7 +72,8 @@ def run_one(
             write_png(out / "after.png", draw_observation(after, caption=f"after: {verdict}"))
             if images:
                 write_png(out / "episode.png", contact_sheet(images))
-            (out / "result.json").write_text(json.dumps(result.to_json(), indent=2) + "\n")
+            record = {**result.to_json(), "environment": environment()}
+            (out / "result.json").write_text(json.dumps(record, indent=2) + "\n")
         return result, texts["tree"]
     finally:
         backend.close()
@@ -109,7 +111,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     result, _ = run_one(args.file, args.heap_size, args.seed, args.set or [], args.backend, out)
     if args.json:
-        print(json.dumps(result.to_json()))
+        print(json.dumps({**result.to_json(), "environment": environment()}))
     else:
         _print_result(result, out)
     return 0

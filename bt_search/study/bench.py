@@ -40,6 +40,7 @@ from bt_search.study.results import (
     split_results,
 )
 from bt_search.study.workers import ONE_THREAD, one_thread_env
+from primitives.determinism import environment, pinned_environment
 
 BACKEND = "pybullet"
 
@@ -75,13 +76,23 @@ def resolve_sources(heap_sources: Iterable[Any], seed: int) -> list[HeapSource]:
 
     out: list[HeapSource] = []
     sizes: list[int] = []
+    checker = None
     for src in heap_sources:
         if isinstance(src, HeapSource):
             out.append(src)
         elif isinstance(src, str | Path):
-            from bt_search.study.datasets import load_heaps
+            from bt_search.study.datasets import check_heaps, load_heaps
 
             dataset = load_heaps(src)
+            if checker is None:
+                from backends import get_backend
+
+                checker = get_backend(BACKEND)
+            try:
+                check_heaps(dataset, checker)  # a bad model or pose: before any episode
+            except Exception:
+                checker.close()
+                raise
             out.append(HeapSource(str(src), len(dataset.heaps), path=str(src)))
         else:
             size, count = src
@@ -89,6 +100,8 @@ def resolve_sources(heap_sources: Iterable[Any], seed: int) -> list[HeapSource]:
                 raise UsageError(f"--count must be at least 1, got {count}")
             sizes.append(int(size))
             out.append(HeapSource.generated(int(size), int(count), seed))
+    if checker is not None:
+        checker.close()
     if sizes:
         from backends.pybullet.backend import DEFAULT_BIN
         from backends.pybullet.heaps import max_heap_size
@@ -212,6 +225,7 @@ def run_unit(items: list[dict]) -> list[dict]:
                 "error": f"{type(e).__name__}: {e}",
                 "traceback": traceback.format_exc(limit=8),
             }
+        record["environment"] = environment()
         record["worker"] = _WORKER.get("worker")
         record["pid"] = os.getpid()
         record["wall_s"] = round(time.perf_counter() - t1, 4)
@@ -303,7 +317,8 @@ def _ray_results(
         import ray
     except ImportError:
         raise UsageError("--ray needs the 'ray' package: pip install ray") from None
-    env = {"env_vars": dict(ONE_THREAD)}
+    # Ray's workers load numpy before our code can pin it: they get the pin at start
+    env = {"env_vars": {**ONE_THREAD, **pinned_environment()}}
     started = not ray.is_initialized()
     try:
         if address == "local":
