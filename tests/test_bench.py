@@ -217,21 +217,23 @@ def test_dataset_file_source(tmp_path: Path) -> None:
 
 def test_episode_that_raises_is_an_error_line(tmp_path: Path) -> None:
     from backends import get_backend
-    from backends.pybullet.heaps import Heap
     from bt_search.study.datasets import dataset_meta, generate_heaps, save_heaps
 
     backend = get_backend("pybullet")
     try:
-        good, bad = generate_heaps(backend, 3, 2, seed=1)
-        broken = Heap.from_dict({**bad.to_dict(), "models": ["no_such_model"] * 3})
-        path = save_heaps(tmp_path / "h.jsonl", [good, broken], dataset_meta(backend, 3, 1))
+        heaps = generate_heaps(backend, 3, 2, seed=1)
+        path = save_heaps(tmp_path / "h.jsonl", heaps, dataset_meta(backend, 3, 1))
     finally:
         backend.close()
+    flag = tmp_path / "raise"
+    flag.write_text("")
     out = tmp_path / "out"
-    run_bench(TREES[:1], [path], out, workers=1, overrides=[], seed=0, progress=False)
-    lines = _lines(out)
-    assert len(lines) == 2
-    assert ["error" in r for r in sorted(lines, key=item_key)] == [False, True]
+    tree = Path(__file__).resolve().parent / "trees" / "raise_on_flag.yaml"
+    overrides = [f"flag={flag}", f"seed={heaps[1].seed}"]
+    run_bench([tree], [path], out, workers=1, overrides=overrides, seed=0, progress=False)
+    lines = sorted(_lines(out), key=item_key)
+    assert ["error" in r for r in lines] == [False, True]
+    assert lines[1]["error"].startswith("RuntimeError: raise_on_heap: heap seed")
     doc = json.loads((out / "summary.json").read_text())
     assert doc["episodes"] == 1 and doc["errors"] == 1
     assert "Episodes that raised" in (out / "summary.md").read_text()

@@ -102,20 +102,22 @@ def test_set_reaches_ray_tasks(heap_file, pool_runs, tmp_path):
 
 
 def test_errors_are_retried_replaced_and_fail_the_command(backend, tmp_path, capsys):
-    good = two_boxes(backend, seed=5)
-    bad = type(good).from_dict({**_other(backend).to_dict(), "models": ["no_such"] * 2})
-    path = _save(backend, tmp_path / "h.jsonl", [good, bad])
+    path = _save(backend, tmp_path / "h.jsonl", [two_boxes(backend, seed=5), _other(backend)])
+    flag = tmp_path / "raise"
+    flag.write_text("")
     out = tmp_path / "out"
-    argv = ["bench", str(TREE), "--heaps", str(path), "--workers", "1", "--out", str(out)]
+    tree = TEST_TREES / "raise_on_flag.yaml"
+    argv = ["bench", str(tree), "--heaps", str(path), "--workers", "1", "--out", str(out)]
+    argv += ["--set", f"flag={flag}", "--set", "seed=6"]  # heap 1 (seed 6) raises
     assert main(argv) == 1
     err = capsys.readouterr().err
-    assert "1 episode(s) raised" in err and "unknown object model 'no_such'" in err
+    assert "1 episode(s) raised" in err and "RuntimeError: raise_on_heap: heap seed 6" in err
     first = _lines(out)
     assert [("error" in r) for r in first] == [False, True]  # the finished record is kept
     assert first[0]["success"] is True
-    # the heap is mended; the same command runs the errored episode again and its record
+    # the cause is gone; the same command runs the errored episode again and its record
     # replaces the error line: one line per episode
-    _save(backend, path, [good, _other(backend)])
+    flag.unlink()
     assert main(argv) == 0
     second = _lines(out)
     assert len(second) == 2 and all("error" not in r for r in second)
