@@ -131,14 +131,18 @@ def run_episode(
     max_ticks = max_ticks or 4 * n + 20
     status = Status.RUNNING
     ticks = 0
-    while ticks < max_ticks:
-        bt.tick()
-        ticks += 1
-        status = bt.root.status
-        if on_tick is not None:
-            on_tick(bt, status)
-        if status in (Status.SUCCESS, Status.FAILURE):
-            break
+    try:
+        while ticks < max_ticks:
+            bt.tick()
+            ticks += 1
+            status = bt.root.status
+            if on_tick is not None:
+                on_tick(bt, status)
+            if status in (Status.SUCCESS, Status.FAILURE):
+                break
+    except BaseException:
+        bt.root.stop(Status.INVALID)  # a raising leaf (or Ctrl-C) still stops the action
+        raise
     t_end = time.perf_counter()
     timers = getattr(backend, "timers", {})
     physics = timers.get("physics", 0.0) - timers0.get("physics", 0.0)
