@@ -282,13 +282,13 @@ def run_suite(copy: Path, python: str, args: argparse.Namespace) -> tuple[bool, 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-k", default="", help="only mutations whose name contains this")
+    ap.add_argument("-k", default="", help="only mutations whose name contains one of A,B,...")
     ap.add_argument("-n", type=int, default=2, help="pytest-xdist workers (0: none)")
     ap.add_argument("--tests", nargs="*", default=[], help="test paths (default: all)")
     ap.add_argument("--python", default=sys.executable, help="the venv's python")
     ap.add_argument("--list", action="store_true", help="list the mutations and exit")
     args = ap.parse_args()
-    chosen = [m for m in MUTATIONS if args.k in m.name]
+    chosen = [m for m in MUTATIONS if any(k in m.name for k in args.k.split(","))]
     if args.list:
         for m in chosen:
             print(f"{m.name:36} {m.file}: {m.breaks}")
@@ -302,7 +302,7 @@ def main() -> int:
         if not ok:
             print(f"the unmutated suite fails in the copy ({why}): nothing to measure")
             return 2
-        print(f"unmutated suite passes in the copy ({time.perf_counter() - t0:.0f} s)")
+        print(f"unmutated suite passes in the copy ({time.perf_counter() - t0:.0f} s)", flush=True)
         original = apply(copy, CANARY)
         if original is None:
             print(f"canary: its text is not in {CANARY.file} exactly once")
@@ -312,6 +312,7 @@ def main() -> int:
         if ok:
             print("canary: a deliberate breakage of the copy passed: the copy is not what runs")
             return 2
+        print("canary caught: the copy's code is what the tests run", flush=True)
         caught, missed, errors = [], [], []
         for m in chosen:
             t1 = time.perf_counter()

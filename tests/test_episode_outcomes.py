@@ -105,6 +105,7 @@ def test_target_dropped_out_of_the_bin_is_target_lost(backend, planner):
     assert r.failure_message == "target_in_bin: target left the bin"
     assert [(s.object, s.outcome, s.removed) for s in r.steps] == [(0, "lifted", (0, 1))]
     assert r.steps[0].message.endswith("; object(s) 1 left the bin")
+    assert (r.steps[0].v_t, r.steps[0].reward) == (1.0, -1.0)  # a failure: v ends at 0
 
 
 # -- no_action --------------------------------------------------------------------------------
@@ -126,6 +127,20 @@ def test_no_grasp_reaching_the_threshold_is_no_action(backend, planner):
     )
     r = _run(backend, planner, str(TREES / "largest_first.yaml"), heap)  # t_thresh 0.15
     assert r.success and _actions(r)[0][1] == 0  # largest_first: the target first
+
+
+def test_t_high_binds_the_others_and_t_thresh_the_target(backend, planner):
+    # Largest-First + Pushing with t_high above every quality: the target (t_thresh 0.15)
+    # is still grasped at once; with t_thresh above every quality instead, the first
+    # action is a grasp on the other box (t_high 0.30), not on the target
+    push_tree = str(TREES / "largest_first_push.yaml")
+    r = _run(backend, planner, push_tree, two_boxes(backend), overrides={"t_high": 1.01})
+    assert (r.success, [(s.object, s.outcome, s.target) for s in r.steps]) == (
+        True,
+        [(0, "lifted", True)],
+    )
+    r = _run(backend, planner, push_tree, two_boxes(backend), overrides={"t_thresh": 1.01})
+    assert [(s.primitive == "push", s.object) for s in r.steps][:1] == [(False, 1)]
 
 
 def test_no_valid_push_is_no_action(backend, planner):

@@ -64,13 +64,14 @@ def test_paper_trees_have_the_papers_params(name):
 
 
 def test_rewards_follow_the_grasp_value(backend, planner):
+    # on this heap the target (1) is hidden for two grasps (v = 0), then graspable (v = 1):
+    # R_t = v_{t+1} - v_t is 1 for the grasp that uncovers it, 0 after the last (v = 1)
     tree = load_tree(TREES / "largest_first.yaml")
-    r = run_episode(tree, backend, backend.generate_heap(5, seed=4), seed=4, planner=planner)
+    r = run_episode(tree, backend, backend.generate_heap(5, seed=2), seed=2, planner=planner)
+    assert [s.v_t for s in r.steps] == [0.0, 0.0, 1.0]
+    assert [s.reward for s in r.steps] == [0.0, 1.0, 0.0]
     for a, b in zip(r.steps, r.steps[1:], strict=False):
         assert a.reward == pytest.approx(b.v_t - a.v_t)
-    if r.steps:
-        last = r.steps[-1]
-        assert last.reward == pytest.approx((1.0 if r.success else 0.0) - last.v_t)
 
 
 def test_step_limit_param_allows_n_actions(backend, planner):
