@@ -177,7 +177,10 @@ def _git() -> tuple[str | None, bool | None]:
         if head.returncode != 0:
             return None, None
         dirty = subprocess.run(
-            ["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+            # results/ holds what runs write (a study rewrites its heap files and
+            # timing.log as it goes): changes there do not make the code dirty
+            ["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no", "--", "."]
+            + [":(exclude)results"],
             capture_output=True,
             text=True,
             timeout=10,
