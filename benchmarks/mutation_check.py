@@ -204,6 +204,42 @@ MUTATIONS = [
         "push_limit: 4       #",
         "Largest-First + Pushing allows a 4th push in a row",
     ),
+    # issue 11: machine-independent numbers and bad heaps
+    Mutation(
+        "pin_skips_openblas",
+        "primitives/determinism.py",
+        '    env["OPENBLAS_CORETYPE"] = OPENBLAS_CORE\n',
+        "",
+        "the pin leaves OpenBLAS to pick its kernels by CPU",
+    ),
+    Mutation(
+        "pin_skips_numpy_dispatch",
+        "primitives/determinism.py",
+        "dict.fromkeys([*disabled, *NUMPY_DISPATCH])",
+        "dict.fromkeys(disabled)",
+        "the pin leaves numpy's SIMD dispatch to the CPU",
+    ),
+    Mutation(
+        "cache_tag_ignores_kernels",
+        "primitives/cache.py",
+        "repr((versions, kernel_tag()))",
+        "repr((versions, None))",
+        "cached models and grasp sets made with native kernels are read by pinned runs",
+    ),
+    Mutation(
+        "bench_skips_heap_check",
+        "bt_search/study/bench.py",
+        "                check_heaps(dataset, checker)",
+        "                pass",
+        "bench runs a heap file naming an unknown model (episodes error instead)",
+    ),
+    Mutation(
+        "records_without_environment",
+        "bt_search/study/bench.py",
+        '        record["environment"] = environment()\n',
+        "",
+        "bench records do not say where they came from",
+    ),
 ]
 
 

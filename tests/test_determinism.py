@@ -26,6 +26,7 @@ import hashlib, json, sys
 import bt_search  # first: it pins the CPU kernels before numpy loads
 from backends import get_backend
 from primitives.determinism import environment
+from primitives.cache import computation_tag
 from primitives.grasp_database import GraspDatabase
 
 backend = get_backend("pybullet")
@@ -48,6 +49,7 @@ print(json.dumps({
     "pinned": env["pinned"],
     "openblas": env["openblas_core"],
     "dispatch": env["cpu_dispatch"],
+    "cache_tag": computation_tag([]),
 }))
 backend.close()
 """
@@ -98,6 +100,7 @@ def test_pinned_results_identical_under_other_cpu_settings(machine):
     assert there["grasps"] == here["grasps"]
     assert there["episode"] == here["episode"]
     assert here["episode"]["n_actions"] >= 1
+    assert there["cache_tag"] == here["cache_tag"]  # pinned runs share cached grasp sets
 
 
 def test_unpinned_kernels_change_the_grasp_sets():
@@ -106,6 +109,8 @@ def test_unpinned_kernels_change_the_grasp_sets():
     native = digest("this machine", native=True)
     generic = digest("this machine", native=True, core="Prescott")
     assert not native["pinned"]
+    # a native process files its cached models and grasp sets apart from pinned ones
+    assert native["cache_tag"] != digest("this machine")["cache_tag"]
     if native["openblas"] == generic["openblas"]:
         pytest.skip(f"this CPU's OpenBLAS already runs {native['openblas']}: nothing to vary")
     assert native["grasps"] != generic["grasps"]
