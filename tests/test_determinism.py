@@ -145,4 +145,8 @@ def test_bench_records_carry_their_environment(tmp_path):
     env = record["environment"]
     assert env["pinned"] is True and env["cpu_dispatch"] == []
     assert env["numpy"] and env["pybullet"] and len(env["lock"]) == 16
-    assert len(env["commit"]) == 40 and isinstance(env["dirty"], bool)
+    # a git checkout names its commit; a copy without .git (a tarball) says it cannot
+    if (ROOT / ".git").exists():
+        assert len(env["commit"]) == 40 and isinstance(env["dirty"], bool)
+    else:
+        assert env["commit"] is None and env["dirty"] is None
