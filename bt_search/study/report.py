@@ -114,11 +114,20 @@ def _fmt_actions(mean: float | None, sem: float) -> str:
     return "–" if mean is None else f"{mean:.2f} ± {sem:.2f}"
 
 
-def _markdown(summary: dict, errors: list[dict], wall_s: float | None, workers: int | None) -> str:
+def _markdown(
+    summary: dict,
+    errors: list[dict],
+    wall_s: float | None,
+    workers: int | None,
+    run_episodes: int | None = None,
+) -> str:
     rows = summary["rows"]
     lines = ["# Benchmark summary", ""]
     info = f"{summary['episodes']} episodes"
     if wall_s is not None:
+        # a resumed bench timed only its own episodes, not the file's
+        if run_episodes is not None and run_episodes != summary["episodes"]:
+            info += f"; the last run did {run_episodes} of them"
         info += f" in {wall_s:.1f} s"
     if workers is not None:
         info += f" on {workers} worker{'s' if workers != 1 else ''}"
@@ -326,7 +335,7 @@ def write_report(
     }
     (out_dir / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     md = out_dir / "summary.md"
-    text = _markdown(summary, errors, wall_s, workers)
+    text = _markdown(summary, errors, wall_s, workers, run_episodes)
     if memory:
         lines = [
             f"- worker {w}: {m['first']:.0f} MB -> {m['last']:.0f} MB, {m['episodes']} episodes"
