@@ -1,7 +1,7 @@
 """``bt-search bench``: every tree on every heap, in parallel, with a report.
 
 bt-search bench TREE... (--heaps FILE... | --heap-size N... --count K) [--seed S]
-                [--workers W] [--ray ADDRESS] [--set K=V ...] --out DIR
+                [--workers W] [--ray ADDRESS] [--set K=V ...] [--trace-first K] --out DIR
 bt-search bench --report DIR      # rebuild the report from DIR/results.jsonl alone
 """
 
@@ -61,13 +61,68 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(str(e)) from None
     print((out / "summary.md").read_text(), end="")
     print(f"wrote {out}/results.jsonl, summary.json, summary.md, *.png")
-    errors = split_results(read_results(out / RESULTS))[1]
+    records = read_results(out / RESULTS)
+    if args.trace_first:
+        trace_first(args, out, records)
+    errors = split_results(records)[1]
     if errors:  # run_bench listed them; the results file keeps every finished record
         print(
             f"bench: {len(errors)} episode(s) raised (run the same command again to retry them)",
             file=sys.stderr,
         )
     return 1 if errors else 0
+
+
+def _trace_items(args: argparse.Namespace, k: int) -> list[dict]:
+    """The first ``k`` episodes of the bench in its work order (tree, source, index)."""
+    from bt_search.study.bench import HeapSource
+    from bt_search.study.datasets import heap_seed, load_heaps
+
+    sources = []
+    for src in args.heaps or []:
+        sources.append((str(src), Path(src).name.split(".")[0], len(load_heaps(src).heaps), None))
+    for n in args.heap_size or []:
+        key = HeapSource.generated(n, args.count, args.seed).key
+        sources.append((key, key.replace(":", "-"), args.count, n))
+    items = []
+    for tree in args.trees:
+        for key, stem, count, size in sources:
+            for i in range(count):
+                if len(items) == k:
+                    return items
+                seed = heap_seed(args.seed, i) if size is not None else None
+                items.append(
+                    {"tree_file": tree, "heap_file": key, "index": i, "stem": stem}
+                    | {"size": size, "seed": seed}
+                )
+    return items
+
+
+def trace_first(args: argparse.Namespace, out: Path, records: list[dict]) -> None:
+    """Rerun the first ``--trace-first`` episodes with a trace each, into
+    ``OUT/traces/<tree>-<heap file stem>-<index>/``; an episode is a function of its tree
+    and heap, so the rerun is the bench's episode (a difference is reported)."""
+    from bt_search.cli.run import dataset_heap, run_one
+    from bt_search.study.results import item_key
+
+    by_key = {item_key(r): r for r in records if "error" not in r}
+    for item in _trace_items(args, args.trace_first):
+        name = f"{Path(item['tree_file']).stem}-{item['stem']}-{item['index']}"
+        trace = out / "traces" / name
+        if item["size"] is None:
+            heap = dataset_heap(item["heap_file"], item["index"])
+            size, seed = len(heap.models), heap.seed
+        else:
+            heap, size, seed = None, item["size"], item["seed"]
+        ref = {"heap_file": item["heap_file"], "index": item["index"]}
+        result, _ = run_one(
+            item["tree_file"], size, seed, args.set or [], trace=trace, heap=heap, heap_ref=ref
+        )
+        bench = by_key.get(item_key(item))
+        rerun = {k: v for k, v in result.to_json().items() if k != "timing"}
+        if bench is not None and any(bench.get(k) != v for k, v in rerun.items()):
+            print(f"bench: the traced rerun of {name} differs from its record", file=sys.stderr)
+        print(f"trace: {trace}")
 
 
 def add_bench_commands(sub: argparse._SubParsersAction) -> None:
@@ -100,5 +155,12 @@ def add_bench_commands(sub: argparse._SubParsersAction) -> None:
     )
     b.add_argument("--set", action="append", metavar="K=V", help="override a param")
     b.add_argument("--out", metavar="DIR", help="results and report go here")
+    b.add_argument(
+        "--trace-first",
+        type=int_arg("--trace-first", minimum=0),
+        default=0,
+        metavar="K",
+        help="also trace the first K episodes (work order) into OUT/traces/",
+    )
     b.add_argument("--report", metavar="DIR", help="rebuild DIR's report from results.jsonl")
     b.set_defaults(func=cmd_bench)

@@ -6,7 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from bt_search.cli.common import TREES_DIR, heap_size_arg, make_backend, seed_arg
+from bt_search.cli.common import TREES_DIR, heap_size_arg, int_arg, make_backend, seed_arg
+from bt_search.errors import UsageError
 from primitives.cache import cache_dir
 from primitives.determinism import environment
 
@@ -19,8 +20,15 @@ def run_one(
     backend_name: str = "pybullet",
     out: Path | None = None,
     capture_tree: bool = False,
+    trace: Path | None = None,
+    heap: object = None,
+    heap_ref: dict | None = None,
 ):
-    """Load, generate the heap, run; returns (result, final tree text, pictures dir)."""
+    """Load, generate the heap (or take ``heap``), run; returns (result, final tree text).
+
+    ``out``: pictures and result.json go there; ``trace``: the episode's trace
+    (``docs/traces.md``) goes there. ``heap_ref`` names a dataset's heap in the trace.
+    """
     import py_trees
 
     from bt_search.language.loader import load_tree
@@ -29,22 +37,35 @@ def run_one(
     from bt_search.run.episode import run_episode
     from bt_search.run.planning import GraspPlanner
     from bt_search.watch.pictures import contact_sheet, draw_observation, write_png
+    from bt_search.watch.trace import TickRecorder, TraceWriter
 
     tree = load_tree(file, parse_overrides(overrides))
     backend = make_backend(backend_name, heap_size)
+    writer = None
     try:
-        heap = backend.generate_heap(heap_size, seed)
+        if heap is None:
+            heap = backend.generate_heap(heap_size, seed)
         planner = GraspPlanner(cache_dir=cache_dir())
+        if trace is not None:
+            writer = TraceWriter(
+                trace, tree, seed, heap, heap_ref=heap_ref, backend=backend, planner=planner
+            )
+        recorder = writer.recorder if writer is not None else TickRecorder()
         frames: list = []
         first: dict = {}
+        chosen: dict = {"by": None}
         texts: dict[str, str] = {"tree": "", "previous": ""}
 
         def on_tick(bt, status) -> None:
+            if writer is not None:
+                writer.on_tick(bt, status)
+            if recorder.chooser is not None:
+                chosen["by"] = recorder.chooser.name
             episode = py_trees.blackboard.Blackboard.get("/episode")
             obs = py_trees.blackboard.Blackboard.get("/observation")
             first.setdefault("obs", obs)
             if out is not None and len(episode.steps) > len(frames):
-                frames.append((obs, episode.steps[-1]))
+                frames.append((obs, episode.steps[-1], chosen["by"]))
             if capture_tree:
                 text = ascii_tree(bt.root, show_status=True)
                 if status == py_trees.common.Status.SUCCESS and texts["previous"]:
@@ -53,7 +74,11 @@ def run_one(
                     text = f"{texts['previous']}\nnext tick (the episode ends):\n{head}"
                 texts["previous"], texts["tree"] = text, text
 
-        result = run_episode(tree, backend, heap, seed, planner=planner, on_tick=on_tick)
+        result = run_episode(
+            tree, backend, heap, seed, planner=planner, on_tick=on_tick, visitors=(recorder,)
+        )
+        if writer is not None:
+            writer.finish(result)
         if out is not None:
             after = backend.observe()  # the backend is left in the episode's final state
             before = first.get("obs") or after
@@ -61,9 +86,11 @@ def run_one(
                 out / "before.png", draw_observation(before, caption="before: target outlined")
             )
             images = []
-            for i, (obs, step) in enumerate(frames, 1):
+            for i, (obs, step, by) in enumerate(frames, 1):
                 cap = (
-                    f"{i}: {step.primitive} on {step.object} q={step.quality:.2f} -> {step.outcome}"
+                    f"{i}: {step.primitive} on {step.object} q={step.quality:.2f}"
+                    + (f" ({by})" if by else "")
+                    + f" -> {step.outcome}"
                 )
                 img = draw_observation(obs, action=step.action, caption=cap)
                 write_png(out / "steps" / f"step_{i:02d}.png", img)
@@ -76,7 +103,23 @@ def run_one(
             (out / "result.json").write_text(json.dumps(record, indent=2) + "\n")
         return result, texts["tree"]
     finally:
+        if writer is not None:
+            writer.close()
         backend.close()
+
+
+def dataset_heap(path: str | Path, index: int):
+    """Heap ``index`` of dataset file ``path`` (UsageError if it has none)."""
+    from bt_search.errors import DatasetError
+    from bt_search.study.datasets import load_heaps
+
+    try:
+        heaps = load_heaps(path).heaps
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    if not 0 <= index < len(heaps):
+        raise UsageError(f"--index {index}: {path} holds heaps 0 to {len(heaps) - 1}")
+    return heaps[index]
 
 
 def _print_result(result, out: Path | None) -> None:
@@ -109,11 +152,36 @@ def _print_result(result, out: Path | None) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
-    result, _ = run_one(args.file, args.heap_size, args.seed, args.set or [], args.backend, out)
+    trace = Path(args.trace) if args.trace else None
+    heap, heap_ref = None, None
+    heap_size, seed = args.heap_size, args.seed
+    if args.heaps is not None or args.index is not None:
+        if args.heaps is None or args.index is None:
+            raise UsageError("--heaps FILE and --index I go together")
+        if heap_size is not None or seed is not None:
+            raise UsageError("--heaps FILE --index I takes the heap's own size and seed")
+        heap = dataset_heap(args.heaps, args.index)
+        heap_size, seed = len(heap.models), heap.seed
+        heap_ref = {"heap_file": args.heaps, "index": args.index}
+    heap_size = 15 if heap_size is None else heap_size
+    seed = 0 if seed is None else seed
+    result, _ = run_one(
+        args.file,
+        heap_size,
+        seed,
+        args.set or [],
+        args.backend,
+        out,
+        trace=trace,
+        heap=heap,
+        heap_ref=heap_ref,
+    )
     if args.json:
         print(json.dumps({**result.to_json(), "environment": environment()}))
     else:
         _print_result(result, out)
+        if trace is not None:
+            print(f"trace: {trace}/trace.jsonl, {trace}/images/")
     return 0
 
 
@@ -137,9 +205,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def add_run_commands(sub: argparse._SubParsersAction) -> None:
     """Add ``run`` and ``demo`` to the ``bt-search`` subcommands."""
 
-    def episode_args(q: argparse.ArgumentParser, default_out: str | None) -> None:
-        q.add_argument("--heap-size", type=heap_size_arg, default=15, metavar="N")
-        q.add_argument("--seed", type=seed_arg, default=0, metavar="S")
+    def episode_args(q: argparse.ArgumentParser, default_out: str | None, default=True) -> None:
+        q.add_argument(
+            "--heap-size", type=heap_size_arg, default=15 if default else None, metavar="N"
+        )
+        q.add_argument("--seed", type=seed_arg, default=0 if default else None, metavar="S")
         q.add_argument(
             "--out",
             default=default_out,
@@ -149,10 +219,15 @@ def add_run_commands(sub: argparse._SubParsersAction) -> None:
 
     run = sub.add_parser("run", help="run one episode")
     run.add_argument("file", metavar="FILE")
-    episode_args(run, None)
+    episode_args(run, None, default=False)  # defaults 15 and 0, applied in cmd_run
     run.add_argument("--set", action="append", metavar="K=V", help="override a param")
     run.add_argument("--json", action="store_true", help="print the result as one JSON object")
     run.add_argument("--backend", default="pybullet")
+    run.add_argument("--trace", metavar="DIR", help="write the episode's trace here")
+    run.add_argument("--heaps", metavar="FILE", help="run a heap of this dataset (with --index)")
+    run.add_argument(
+        "--index", type=int_arg("--index"), metavar="I", help="the heap of --heaps to run"
+    )
     run.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="Largest-First + Pushing on a 15-object heap, with pictures")

@@ -106,6 +106,7 @@ def run_episode(
     planner: GraspPlanner | None = None,
     max_ticks: int | None = None,
     on_tick: object = None,
+    visitors: tuple = (),
 ) -> EpisodeResult:
     """Reset ``backend`` to ``heap`` and tick ``tree`` until the root succeeds or fails.
 
@@ -113,7 +114,8 @@ def run_episode(
     backend's execution noise, so the same heap and seed reproduce the episode exactly.
     ``max_ticks`` is a safety net for trees without a step guard (default 4N + 20 ticks;
     hitting it is failure mode ``step_limit``). ``on_tick(tree, status)`` is called
-    after every tick (a live view or a trace hangs off it).
+    after every tick (a live view or a trace hangs off it); ``visitors`` are extra
+    py_trees visitors (observers: they must only read) added to the tree's own.
     """
     planner = planner or GraspPlanner()
     t_start = time.perf_counter()
@@ -124,6 +126,7 @@ def run_episode(
     bt = py_trees.trees.BehaviourTree(tree.root)
     visitor = FailureVisitor()
     bt.visitors.append(visitor)
+    bt.visitors.extend(visitors)
     bt.setup(backend=backend, planner=planner)
     timers0 = dict(getattr(backend, "timers", {}))
     plan0 = planner.timers["planning"]

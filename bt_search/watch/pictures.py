@@ -1,4 +1,5 @@
-"""Pictures of the bin: the colour image with masks, the target outlined, actions drawn."""
+"""Pictures of the bin: the colour image with masks and object ids, the target outlined
+(its hidden silhouette dotted), actions drawn."""
 
 from __future__ import annotations
 
@@ -46,39 +47,60 @@ def draw_observation(
     action: Action | None = None,
     caption: str = "",
     scale: float = 2.0,
+    labels: bool = True,
 ) -> np.ndarray:
-    """The colour image (BGR, upscaled) with each visible object outlined and the target
-    outlined thick; ``action`` drawn on top; ``caption`` along the top edge."""
+    """The colour image (BGR, upscaled) with each visible object outlined (and labelled
+    with its id) and the target outlined thick, its whole silhouette dotted (also when it
+    is fully hidden, then shaded too); ``action`` on top; ``caption`` along the top edge."""
     img = cv2.cvtColor(obs.rgb, cv2.COLOR_RGB2BGR)
     img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+    def up(mask: np.ndarray) -> np.ndarray:
+        m = mask.astype(np.uint8)
+        return cv2.resize(m, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+    names: list[tuple[int, np.ndarray]] = []
     if obs.ground_truth is not None:
         target_id = obs.ground_truth.target_id if target_id is None else target_id
         for o in obs.ground_truth.objects:
-            if not o.modal.any():
-                continue
-            m = cv2.resize(
-                o.modal.astype(np.uint8), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST
-            )
-            contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             is_target = o.id == target_id
-            colour = TARGET_BGR if is_target else (235, 235, 235)
-            cv2.drawContours(img, contours, -1, colour, 3 if is_target else 1, cv2.LINE_AA)
-            if is_target:
-                a = cv2.resize(
-                    o.amodal.astype(np.uint8),
-                    None,
-                    fx=scale,
-                    fy=scale,
-                    interpolation=cv2.INTER_NEAREST,
+            if o.modal.any():
+                contours, _ = cv2.findContours(
+                    up(o.modal), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
                 )
+                colour = TARGET_BGR if is_target else (235, 235, 235)
+                cv2.drawContours(img, contours, -1, colour, 3 if is_target else 1, cv2.LINE_AA)
+                names.append((o.id, o.modal))
+            if is_target:
+                a = up(o.amodal)
+                if not o.modal.any():  # fully hidden: shade where it lies
+                    inside = a.astype(bool)
+                    img[inside] = (0.6 * img[inside] + 0.4 * np.array(TARGET_BGR)).astype(np.uint8)
                 hidden, _ = cv2.findContours(a, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
                 _dashed(img, hidden, TARGET_BGR)
+    if labels:
+        for oid, modal in names:
+            _label(img, str(oid), modal, scale)
     if action is not None:
         draw_action(img, obs, action, scale)
     if caption:
         cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
         cv2.putText(img, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, TEXT_BGR, 1, cv2.LINE_AA)
     return img
+
+
+def _label(img: np.ndarray, text: str, modal: np.ndarray, scale: float) -> None:
+    """``text`` on a dark box at the visible pixel nearest the mask's centroid."""
+    vs, us = np.nonzero(modal)
+    cu, cv = us.mean(), vs.mean()
+    k = int(np.argmin((us - cu) ** 2 + (vs - cv) ** 2))
+    x, y = int(us[k] * scale), int(vs[k] * scale)
+    (w, h), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+    x0, y0 = max(0, x - w // 2 - 2), max(0, y - h // 2 - 2)
+    cv2.rectangle(img, (x0, y0), (x0 + w + 4, y0 + h + 4), (30, 30, 30), -1)
+    cv2.putText(
+        img, text, (x0 + 2, y0 + h + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.4, TEXT_BGR, 1, cv2.LINE_AA
+    )
 
 
 def _dashed(img: np.ndarray, contours: tuple, colour: tuple) -> None:
