@@ -1,0 +1,152 @@
+"""Episode traces (docs/traces.md): a round trip on a real pybullet episode, results the
+same with and without a trace, ``run --heaps FILE --index I`` reproducing a bench record,
+``bench --trace-first``, and the pictures of a fully hidden target."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import TREES
+
+import bt_search
+from bt_search.cli import main
+from bt_search.study.datasets import dataset_meta, heap_seed
+from bt_search.study.results import RESULTS, read_results
+from bt_search.watch.trace import NO_LABEL, NOT_TICKED, load_trace
+
+TREE = TREES / "largest_first_push.yaml"
+SIZE = 5
+
+
+def _stable(record: dict) -> dict:
+    """A result without what varies from run to run (timing) or is not the result."""
+    skip = ("timing", "environment", "tree_file", "heap_file", "index", "pid", "wall_s")
+    return {k: v for k, v in record.items() if k not in skip and not k.startswith("worker")}
+
+
+@pytest.fixture(scope="module")
+def heap_file(backend, tmp_path_factory) -> Path:
+    """Two generated heaps of five, saved as a dataset (seed 0)."""
+    heaps = [backend.generate_heap(SIZE, heap_seed(0, i)) for i in range(2)]
+    path = tmp_path_factory.mktemp("heaps") / "five.jsonl"
+    return bt_search.save_heaps(path, heaps, dataset_meta(backend, SIZE, 0))
+
+
+@pytest.fixture(scope="module")
+def traced(heap_file, tmp_path_factory) -> tuple[Path, dict]:
+    """Heap 1 of the dataset run with a trace (and ``--json``)."""
+    import contextlib
+    import io
+
+    trace = tmp_path_factory.mktemp("trace") / "t"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(
+            ["run", str(TREE), "--heaps", str(heap_file), "--index", "1"]
+            + ["--trace", str(trace), "--json"]
+        )
+    assert rc == 0
+    return trace, json.loads(buf.getvalue())
+
+
+def test_trace_round_trip(traced):
+    trace_dir, result = traced
+    t = load_trace(trace_dir)
+    assert t.header["format"] == "bt_search-trace" and t.header["version"] == 1
+    assert t.header["seed"] == result["seed"] and "commit" in t.header["environment"]
+    ids = [n["id"] for n in t.nodes]
+    assert len(ids) == len(set(ids)) and ids[0].startswith("largest_first_push.yaml:")
+    # every tick's record, in order, and the end record is the result
+    assert [r["tick"] for r in t.ticks] == list(range(1, len(t.ticks) + 1))
+    assert t.result is not None and _stable(t.result) == _stable(result)
+    assert len(t.ticks) >= result["n_actions"]
+    assert t.ticks[-1]["status"] == ("SUCCESS" if result["success"] else "FAILURE")
+    for r in t.ticks:
+        assert set(r["nodes"]) == set(ids)
+    # the last tick (SUCCESS: only target_extracted ticks) shows the timestep not ticked
+    by_name = {n["id"]: n["name"] for n in t.nodes}
+    last = t.ticks[-1]["nodes"]
+    if result["success"]:
+        ticked = {by_name[i] for i, s in last.items() if s["status"] != NOT_TICKED}
+        assert ticked == {"selector", "target_extracted"}
+        assert all(s["message"] == "" for s in last.values() if s["status"] == NOT_TICKED)
+    # actions and their choosers match the result's steps
+    acted = [r for r in t.ticks if r["outcome"] is not None]
+    assert [(r["action"]["primitive"], r["action"]["object"]) for r in acted] == [
+        (s["primitive"], s["object"]) for s in result["steps"]
+    ]
+    for r, s in zip(acted, result["steps"], strict=True):
+        assert r["quality"] == pytest.approx(s["quality"], abs=1e-6)
+        assert r["outcome"]["outcome"] == s["outcome"]
+        chooser = "plan_push" if s["primitive"] == "push" else "plan_grasp"
+        assert r["chooser"]["name"] == chooser and by_name[r["chooser"]["id"]] == chooser
+        assert r["nodes"][r["chooser"]["id"]]["status"] == "SUCCESS"
+    # the blackboard summary is plain JSON of the look
+    bb = t.ticks[0]["blackboard"]
+    assert {m["id"] for m in bb["masks"]} <= set(range(SIZE)) and bb["priority"]
+    assert bb["episode"]["heap_size"] == SIZE
+    # images load with the right shapes and values
+    colour, depth, labels = (t.image(1, k) for k in ("colour", "depth", "labels"))
+    h, w = colour.shape[:2]
+    assert colour.shape == (h, w, 3) and colour.dtype == np.uint8
+    assert depth.shape == (h, w) and 0.3 < float(np.median(depth)) < 3.0
+    assert labels.shape == (h, w) and set(np.unique(labels)) <= set(range(SIZE)) | {NO_LABEL}
+    for m in bb["masks"]:
+        assert int((labels == m["id"]).sum()) == m["area"]
+    assert t.image(1, "target_amodal").shape == (h, w)
+
+
+def test_results_are_the_same_with_and_without_a_trace(heap_file, traced, backend, planner):
+    from bt_search.language.loader import load_tree
+    from bt_search.run.episode import run_episode
+    from bt_search.study.datasets import load_heaps
+
+    heap = load_heaps(heap_file).heaps[1]
+    plain = run_episode(load_tree(TREE), backend, heap, heap.seed, planner=planner)
+    assert _stable(plain.to_json()) == _stable(traced[1])
+
+
+def test_bench_trace_first_and_rerun_of_one_heap(heap_file, traced, tmp_path, capsys):
+    out = tmp_path / "bench"
+    rc = main(
+        ["bench", str(TREE), "--heaps", str(heap_file), "--workers", "1"]
+        + ["--out", str(out), "--trace-first", "1"]
+    )
+    assert rc == 0
+    assert "differs" not in capsys.readouterr().err
+    records = {r["index"]: r for r in read_results(out / RESULTS)}
+    # run --heaps FILE --index I reproduces the bench's record of heap I
+    assert _stable(traced[1]) == _stable(records[1])
+    # --trace-first 1: the first episode by work order, its trace's result is the record
+    dirs = sorted(p.name for p in (out / "traces").iterdir())
+    assert dirs == ["largest_first_push-five-0"]
+    t = load_trace(out / "traces" / dirs[0])
+    assert t.header["heap_ref"] == {"heap_file": str(heap_file), "index": 0}
+    assert _stable(t.result) == _stable(records[0])
+
+
+def test_a_fully_hidden_target_is_drawn(backend, heap_file):
+    import cv2
+
+    from bt_search.study.datasets import load_heaps
+    from bt_search.watch.pictures import TARGET_BGR, draw_observation
+
+    heap = load_heaps(heap_file).heaps[0]
+    backend.reset(heap, seed=heap.seed)
+    obs = backend.observe()
+    gt = obs.ground_truth
+    target = gt.by_id(gt.target_id)
+    amodal = target.amodal
+    hidden = dataclasses.replace(target, modal=np.zeros_like(target.modal))
+    objects = tuple(hidden if o.id == gt.target_id else o for o in gt.objects)
+    obs = dataclasses.replace(obs, ground_truth=dataclasses.replace(gt, objects=objects))
+    img = draw_observation(obs, caption="target hidden")
+    up = cv2.resize(amodal.astype(np.uint8), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+    near = cv2.dilate(up, np.ones((5, 5), np.uint8)).astype(bool)
+    amber = np.all(img == np.array(TARGET_BGR, np.uint8), axis=-1)
+    assert amber[near].sum() >= 10  # the dotted silhouette
+    assert not amber[~near][50:].any()  # nowhere else (below the caption)
