@@ -1,4 +1,4 @@
-"""``bt-search validate``, ``leaves`` and ``render``: tree files and the language."""
+"""``bt-search validate``, ``leaves``, ``render`` and ``export``: tree files and the language."""
 
 from __future__ import annotations
 
@@ -50,9 +50,26 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from bt_search.language.btcpp import export_btcpp_xml
+    from bt_search.language.loader import load_tree
+    from bt_search.language.params import parse_overrides
+
+    text = export_btcpp_xml(load_tree(args.file, parse_overrides(args.set or [])))
+    if args.output:
+        Path(args.output).write_text(text)
+        print(f"wrote {args.output}")
+    else:
+        print(text, end="")
+    return 0
+
+
 def add_tree_commands(sub: argparse._SubParsersAction) -> None:
-    """Add ``validate``, ``leaves`` and ``render`` to the ``bt-search`` subcommands."""
-    v = sub.add_parser("validate", help="check tree files; errors as FILE:LINE:COL")
+    """Add ``validate``, ``leaves``, ``render`` and ``export`` to the subcommands."""
+    v = sub.add_parser(
+        "validate",
+        help="check tree files (YAML, or BehaviorTree.CPP .xml); errors as FILE:LINE:COL",
+    )
     v.add_argument("files", nargs="+", metavar="FILE")
     v.set_defaults(func=cmd_validate)
 
@@ -73,3 +90,14 @@ def add_tree_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("-o", "--output", metavar="OUT.dot")
     r.add_argument("--set", action="append", metavar="K=V", help="override a param")
     r.set_defaults(func=cmd_render)
+
+    e = sub.add_parser(
+        "export", help="write a tree as BehaviorTree.CPP v4 XML (for Groot2; run/validate read it)"
+    )
+    e.add_argument("file", metavar="TREE")
+    e.add_argument(
+        "--format", choices=("btcpp-xml",), default="btcpp-xml", help="only btcpp-xml so far"
+    )
+    e.add_argument("-o", "--output", metavar="OUT.xml")
+    e.add_argument("--set", action="append", metavar="K=V", help="override a param")
+    e.set_defaults(func=cmd_export)

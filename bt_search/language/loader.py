@@ -15,7 +15,6 @@ e.g. ``"sequence"`` or ``"rank_objects"``) and ``bt_source`` (the
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import py_trees
@@ -25,6 +24,7 @@ from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 from bt_search.errors import Location, TreeError, did_you_mean
 from bt_search.language.args import show_value, validate_arg_values
 from bt_search.language.build import NodeBuilder
+from bt_search.language.loaded import LoadedTree
 from bt_search.language.nodes import SUBTREE
 from bt_search.language.params import Override, Params, cli_overrides
 from bt_search.language.registry import load_leaf_modules
@@ -35,24 +35,17 @@ __all__ = ["LoadedTree", "load_tree", "load_tree_text", "validate_file"]
 TOP_LEVEL_KEYS = ("name", "description", "params", "imports", "root")
 
 
-@dataclass
-class LoadedTree:
-    """A loaded tree: its name, description, effective params and the built root."""
-
-    name: str
-    description: str
-    params: dict[str, object]
-    root: py_trees.behaviour.Behaviour
-    path: Path
-    imports: list[str] = field(default_factory=list)
-
-
 def load_tree(path: str | Path, overrides: dict[str, object] | None = None) -> LoadedTree:
     """Load a tree file; ``overrides`` (from ``--set``) replace its params' defaults.
 
+    A ``.xml`` file is read as BehaviorTree.CPP v4 XML (:mod:`~bt_search.language.btcpp`).
     Raises :class:`TreeError` (and nothing else) for any mistake in the file.
     """
     path = Path(path)
+    if path.suffix.lower() == ".xml":
+        from bt_search.language.btcpp import load_btcpp_xml  # it imports this module
+
+        return load_btcpp_xml(path, overrides)
     cli = cli_overrides(overrides)
     return _TreeFile.load(path, str(path), cli, chain=())
 
