@@ -20,6 +20,7 @@ from bt_search.watch.trace import NO_LABEL, NOT_TICKED, load_trace
 
 TREE = TREES / "largest_first_push.yaml"
 SIZE = 5
+DATASET_SEED = 3
 
 
 def _stable(record: dict) -> dict:
@@ -30,10 +31,11 @@ def _stable(record: dict) -> dict:
 
 @pytest.fixture(scope="module")
 def heap_file(backend, tmp_path_factory) -> Path:
-    """Two generated heaps of five, saved as a dataset (seed 0)."""
-    heaps = [backend.generate_heap(SIZE, heap_seed(0, i)) for i in range(2)]
+    """Two generated heaps of five, saved as a dataset (seed 3: on heap 1 Largest-First +
+    Pushing grasps, pushes and grasps the target, 4 actions)."""
+    heaps = [backend.generate_heap(SIZE, heap_seed(DATASET_SEED, i)) for i in range(2)]
     path = tmp_path_factory.mktemp("heaps") / "five.jsonl"
-    return bt_search.save_heaps(path, heaps, dataset_meta(backend, SIZE, 0))
+    return bt_search.save_heaps(path, heaps, dataset_meta(backend, SIZE, DATASET_SEED))
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +78,7 @@ def test_trace_round_trip(traced):
         assert all(s["message"] == "" for s in last.values() if s["status"] == NOT_TICKED)
     # actions and their choosers match the result's steps
     acted = [r for r in t.ticks if r["outcome"] is not None]
+    assert result["success"] and "push" in [s["primitive"] for s in result["steps"]]
     assert [(r["action"]["primitive"], r["action"]["object"]) for r in acted] == [
         (s["primitive"], s["object"]) for s in result["steps"]
     ]
