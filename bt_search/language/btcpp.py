@@ -447,10 +447,10 @@ class _XmlBuilder:
                 f"'failure_count' of <Parallel> must be 1 (py_trees' Parallel fails as soon "
                 f"as a child fails), got {attrs.get('failure_count')!r}",
             )
+        if success == 1 and attrs.get("success_count", "-1") != "-1":
+            return "one"  # (a lone child's 1 is 'one', as exported)
         if success == n:
             return "all"
-        if success == 1:
-            return "one"
         raise TreeError.at(
             el.loc,
             f"'success_count' of <Parallel> must be 1 or -1 (all {n} children), "
