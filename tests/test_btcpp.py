@@ -284,3 +284,10 @@ def test_cli_export_validate_and_render(tmp_path: Path, capsys: pytest.CaptureFi
     assert capsys.readouterr().err.startswith(f"{bad}:1:7: error: malformed XML")
     assert main(["render", str(out), "--set", "t=1"]) == 2
     assert "has no params" in capsys.readouterr().err
+
+
+def test_the_example_in_docs_is_real_output() -> None:
+    doc = (ROOT / "docs" / "language.md").read_text()
+    example = doc.split("Real output of `bt-search export trees/largest_first.yaml`:", 1)[1]
+    example = example.split("```xml\n", 1)[1].split("```", 1)[0]
+    assert example == export_btcpp_xml(load_tree(ROOT / "trees" / "largest_first.yaml"))
