@@ -120,7 +120,8 @@ def test_bench_trace_first_and_rerun_of_one_heap(heap_file, traced, tmp_path, ca
         + ["--out", str(out), "--trace-first", "1"]
     )
     assert rc == 0
-    assert "differs" not in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "differs" not in err and "no result record" not in err
     records = {r["index"]: r for r in read_results(out / RESULTS)}
     # run --heaps FILE --index I reproduces the bench's record of heap I
     assert _stable(traced[1]) == _stable(records[1])
@@ -153,3 +154,18 @@ def test_a_fully_hidden_target_is_drawn(backend, heap_file):
     amber = np.all(img == np.array(TARGET_BGR, np.uint8), axis=-1)
     assert amber[near].sum() >= 10  # the dotted silhouette
     assert not amber[~near][50:].any()  # nowhere else (below the caption)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--heaps", "H"], "--heaps FILE and --index I go together"),
+        (["--index", "0"], "--heaps FILE and --index I go together"),
+        (["--heaps", "H", "--index", "0", "--seed", "1"], "takes the heap's own size and seed"),
+        (["--heaps", "H", "--index", "2"], "--index 2: "),
+    ],
+)
+def test_run_heaps_index_usage_errors(heap_file, args, message, capsys):
+    args = [str(heap_file) if a == "H" else a for a in args]
+    assert main(["run", str(TREE), *args]) == 2
+    assert message in capsys.readouterr().err

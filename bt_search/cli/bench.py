@@ -85,7 +85,7 @@ def _trace_items(args: argparse.Namespace, k: int) -> list[dict]:
         key = HeapSource.generated(n, args.count, args.seed).key
         sources.append((key, key.replace(":", "-"), args.count, n))
     items = []
-    for tree in args.trees:
+    for tree in (str(Path(t)) for t in args.trees):  # as run_bench keys them
         for key, stem, count, size in sources:
             for i in range(count):
                 if len(items) == k:
@@ -120,7 +120,9 @@ def trace_first(args: argparse.Namespace, out: Path, records: list[dict]) -> Non
         )
         bench = by_key.get(item_key(item))
         rerun = {k: v for k, v in result.to_json().items() if k != "timing"}
-        if bench is not None and any(bench.get(k) != v for k, v in rerun.items()):
+        if bench is None:
+            print(f"bench: {name} has no result record to compare its trace with", file=sys.stderr)
+        elif any(bench.get(k) != v for k, v in rerun.items()):
             print(f"bench: the traced rerun of {name} differs from its record", file=sys.stderr)
         print(f"trace: {trace}")
 
