@@ -88,6 +88,9 @@ def test_trace_round_trip(traced):
         chooser = "plan_push" if s["primitive"] == "push" else "plan_grasp"
         assert r["chooser"]["name"] == chooser and by_name[r["chooser"]["id"]] == chooser
         assert r["nodes"][r["chooser"]["id"]]["status"] == "SUCCESS"
+        if chooser == "plan_grasp":  # the push branch did not tick, whatever it said before
+            for nid in (i for i, n in by_name.items() if n in ("plan_push", "push_streak_below")):
+                assert r["nodes"][nid] == {"status": NOT_TICKED, "message": ""}
     # the blackboard summary is plain JSON of the look
     bb = t.ticks[0]["blackboard"]
     assert {m["id"] for m in bb["masks"]} <= set(range(SIZE)) and bb["priority"]
