@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -9,10 +10,16 @@ from pathlib import Path
 import leaves_for_tests  # noqa: F401  (registers the dummy_* leaves)
 import py_trees
 import pytest
+from py_trees.parsers.behaviour_tree_xml import parse_behaviour_tree_xml
 
 from bt_search.cli import main
 from bt_search.errors import TreeError
-from bt_search.language.btcpp import XML_NODES, export_btcpp_xml, load_btcpp_xml
+from bt_search.language.btcpp import (
+    XML_NODES,
+    export_btcpp_xml,
+    load_btcpp_xml,
+    register_py_trees_nodes,
+)
 from bt_search.language.leaf import Leaf
 from bt_search.language.loader import load_tree
 from bt_search.language.nodes import spec_of
@@ -291,3 +298,55 @@ def test_the_example_in_docs_is_real_output() -> None:
     example = doc.split("Real output of `bt-search export trees/largest_first.yaml`:", 1)[1]
     example = example.split("```xml\n", 1)[1].split("```", 1)[0]
     assert example == export_btcpp_xml(load_tree(ROOT / "trees" / "largest_first.yaml"))
+
+
+# ---------------------------------------------------------------------------------------
+# py_trees' own XML parser, as the independent check
+
+UUID = r"_[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}"
+
+
+def assert_same_as_parsed(ours: Behaviour, parsed: Behaviour, prefix: str = "") -> None:
+    """py_trees' parser names nodes itself: an unnamed node TAG_<uuid4>, a named one with
+    its named ancestors' names in front (``timestep.grasp target``); else the same tree."""
+    assert type(parsed) is type(ours), (parsed.name, ours.name)
+    spec = spec_of(ours)
+    if spec is not None:
+        assert sorted(spec.settings(parsed)) == sorted(spec.settings(ours)), ours.name
+    else:
+        assert parsed.args == ours.args and parsed.given_args == ours.given_args
+    if ours.name != getattr(ours, "bt_type", None):
+        assert parsed.name == prefix + ours.name
+        prefix = prefix + ours.name + "."
+    else:
+        assert re.fullmatch(re.escape(prefix) + r"\w+" + UUID, parsed.name), parsed.name
+    assert len(parsed.children) == len(ours.children)
+    for mine, theirs in zip(ours.children, parsed.children, strict=True):
+        assert_same_as_parsed(mine, theirs, prefix)
+
+
+@pytest.mark.parametrize("tree_file", sorted((ROOT / "trees").glob("*.yaml")), ids=lambda p: p.name)
+def test_py_trees_own_parser_builds_the_same_tree(tmp_path: Path, tree_file: Path) -> None:
+    register_py_trees_nodes()
+    xml_file, _ = export_to(tmp_path, tree_file)
+    parsed = parse_behaviour_tree_xml(str(xml_file))  # node_registry "auto"
+    assert_same_as_parsed(load_tree(tree_file).root, parsed)
+
+
+def test_xml_trees_run_the_same_episode(tmp_path: Path, backend, planner) -> None:
+    """singulate_first from XML, through our reader and through py_trees' parser, does what
+    the YAML tree does on generate_heap(5, seed=2) (tests/test_episodes.py)."""
+    from bt_search.language.loaded import LoadedTree
+    from bt_search.run.episode import run_episode
+
+    register_py_trees_nodes()
+    xml_file, _ = export_to(tmp_path, ROOT / "trees" / "singulate_first.yaml")
+    ours = load_tree(xml_file)
+    parsed = LoadedTree(
+        "singulate_first", "", {}, parse_behaviour_tree_xml(str(xml_file)), xml_file
+    )
+    for tree in (ours, parsed):
+        heap = backend.generate_heap(5, seed=2)
+        r = run_episode(tree, backend, heap, seed=2, planner=planner)
+        assert r.success
+        assert [(s.primitive, s.object) for s in r.steps] == [("suction", 2), ("parallel_jaw", 1)]

@@ -38,7 +38,13 @@ from bt_search.language.loaded import LoadedTree
 from bt_search.language.nodes import NODE_TYPES, NodeSpec, spec_of
 from bt_search.language.registry import load_leaf_modules, registry
 
-__all__ = ["XML_NODES", "XmlNode", "export_btcpp_xml", "load_btcpp_xml"]
+__all__ = [
+    "XML_NODES",
+    "XmlNode",
+    "export_btcpp_xml",
+    "load_btcpp_xml",
+    "register_py_trees_nodes",
+]
 
 Behaviour = py_trees.behaviour.Behaviour
 IMPORTS_ATTR = "bt_search_imports"
@@ -369,7 +375,7 @@ class _XmlBuilder:
             if tag not in leaves:
                 choices = [*_BY_TAG, "SubTree", *leaves]
                 raise TreeError.at(el.loc, f"unknown node type '{tag}'{did_you_mean(tag, choices)}")
-            b = self._leaf(leaves[tag], el)
+            b = self.leaf(leaves[tag], el)
             spec_type = tag
         b.bt_type = spec_type  # type: ignore[attr-defined]
         b.bt_source = el.loc  # type: ignore[attr-defined]
@@ -385,6 +391,10 @@ class _XmlBuilder:
         return {k: v for k, v in el.attrs.items() if not k.startswith("_")}
 
     def _control(self, el: _XmlEl, chain: tuple[str, ...]) -> Behaviour:
+        return self.control(el, [self.build(c, chain) for c in el.children])
+
+    def control(self, el: _XmlEl, children: list[Behaviour]) -> Behaviour:
+        """The composite or decorator of ``el``, over its built ``children``."""
         options = _BY_TAG[el.tag]
         x = options[0]
         spec = x.spec
@@ -394,7 +404,7 @@ class _XmlBuilder:
         attrs = self._attrs(el, ["name", *extra, *(p[0] for p in x.ports)])
         values: dict[str, object] = {}
         if spec.type == "parallel":
-            values["policy"] = self._policy(el, attrs)
+            values["policy"] = self._policy(el, attrs, len(children))
         for key, value in x.settings:
             if key != "policy":
                 values[key] = value
@@ -414,22 +424,19 @@ class _XmlBuilder:
         values.pop("name", None)
         assert spec.build is not None
         if spec.kind == "decorator":
-            if len(el.children) != 1:
+            if len(children) != 1:
                 raise TreeError.at(
-                    el.loc, f"{owner} takes exactly one child, found {len(el.children)}"
+                    el.loc, f"{owner} takes exactly one child, found {len(children)}"
                 )
-            child = self.build(el.children[0], chain)
-            b = spec.build(name=name, child=child, **values)
+            b = spec.build(name=name, child=children[0], **values)
         else:
-            if not el.children:
+            if not children:
                 raise TreeError.at(el.loc, f"{owner} needs at least one child")
-            children = [self.build(c, chain) for c in el.children]
             b = spec.build(name=name, children=children, **values)
         b.bt_type = spec.type  # type: ignore[attr-defined]
         return b
 
-    def _policy(self, el: _XmlEl, attrs: dict[str, str]) -> str:
-        n = len(el.children)
+    def _policy(self, el: _XmlEl, attrs: dict[str, str], n: int) -> str:
         counts = []
         for key, default in (("success_count", "-1"), ("failure_count", "1")):
             text = attrs.get(key, default)
@@ -474,7 +481,7 @@ class _XmlBuilder:
         root.bt_subtree = tree_id  # type: ignore[attr-defined]
         return root
 
-    def _leaf(self, cls: type[Leaf], el: _XmlEl) -> Behaviour:
+    def leaf(self, cls: type[Leaf], el: _XmlEl) -> Behaviour:
         declared = {a.name: a for a in cls.ARGS}
         attrs = self._attrs(el, ["name", *declared])
         name = attrs.pop("name", None)
@@ -542,3 +549,89 @@ def load_btcpp_xml(path: str | Path, overrides: dict[str, object] | None = None)
     return LoadedTree(
         name=main, description=description, params={}, root=root, path=path, imports=imports
     )
+
+
+# ---------------------------------------------------------------------------------------
+# py_trees' own XML parser
+
+# BT.CPP tags that py_trees' parser (py_trees.parsers.behaviour_tree_xml) already builds as
+# we do: Sequence / Fallback default to memory, decorators by their class names.
+_PY_TREES_BUILDS_ALIKE = frozenset(
+    {"Sequence", "Fallback", "Inverter", "SuccessIsRunning", "FailureIsRunning", "RunningIsFailure"}
+)
+_PARSED = Location("<py_trees XML parser>")
+_ADAPTERS: dict[tuple[str, object], type] = {}
+
+
+def _no_ports(*args: object, **kwargs: object) -> None:
+    """``setup_ports`` of a behaviour built for py_trees' parser: our nodes have no ports
+    (their arguments are constants, given to the constructor)."""
+
+
+def _adapter(tag: str, target: object) -> type:
+    """A py_trees ``PortsMixin`` class for ``tag`` whose construction returns our own node
+    (a leaf of class ``target``, or the composite/decorator of ``tag``), so the tree that
+    py_trees' parser builds is made of the same classes as ours."""
+    from py_trees.ports import PortsMixin
+
+    key = (tag, target)
+    if key in _ADAPTERS:
+        return _ADAPTERS[key]
+    if isinstance(target, type):
+        base: type = Behaviour
+    elif NODE_TYPES[_BY_TAG[tag][0].type].kind == "decorator":
+        base = py_trees.decorators.Decorator
+    else:
+        base = py_trees.composites.Composite
+
+    def __new__(  # noqa: N807
+        cls: type,
+        name: str,
+        behaviour_class_name: str | None = None,
+        child: Behaviour | None = None,
+        children: list[Behaviour] | None = None,
+        **attrs: str,
+    ) -> Behaviour:
+        el = _XmlEl(tag, {"name": name, **attrs}, _PARSED)
+        builder = _XmlBuilder(_PARSED.file or "", {})
+        if isinstance(target, type):
+            b = builder.leaf(target, el)
+            b.bt_type = tag  # type: ignore[attr-defined]
+        else:
+            b = builder.control(el, [child] if child is not None else list(children or []))
+        b.bt_source = _PARSED  # type: ignore[attr-defined]
+        b.setup_ports = _no_ports  # type: ignore[attr-defined]
+        return b
+
+    body = {
+        "__new__": __new__,
+        "INPUT_PORTS": {},
+        "OUTPUT_PORTS": {},
+        "__doc__": f"<{tag}> for py_trees' XML parser (builds bt_search's own node).",
+    }
+    cls = type(PortsMixin)(f"BtcppXml_{tag}", (PortsMixin, base), body, register=False)
+    _ADAPTERS[key] = cls
+    return cls
+
+
+def register_py_trees_nodes() -> None:
+    """Register, in py_trees' global ports registry, every leaf now known (the standard
+    leaves, the entry points and those already imported) and the BT.CPP nodes py_trees'
+    parser does not build as we do (``ReactiveSequence``, ``Parallel`` with counts,
+    ``RetryUntilSuccessful`` ...), so that
+    ``py_trees.parsers.behaviour_tree_xml.parse_behaviour_tree_xml(file)`` with its
+    default ``"auto"`` registry builds our exports out of our own classes. Call it again
+    after importing more leaf modules.
+    """
+    from py_trees.ports import get_ports_registry, register_ports_class
+
+    known = get_ports_registry()
+    for tag in _BY_TAG:
+        if tag not in _PY_TREES_BUILDS_ALIKE:
+            cls = _adapter(tag, None)
+            if known.get(tag) is not cls:
+                register_ports_class(tag, cls)
+    for name, leaf_cls in registry().items():
+        cls = _adapter(name, leaf_cls)
+        if known.get(name) is not cls:
+            register_ports_class(name, cls)
