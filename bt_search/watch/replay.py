@@ -1,0 +1,459 @@
+"""The replay page: one self-contained HTML file that replays a trace (docs/traces.md).
+
+``write_replay(TRACE_DIR, OUT_HTML)`` writes a page that works from ``file://`` with no
+server and no network: the CSS and the (hand-written, dependency-free) JavaScript are
+inline, every image is a base64 data URI, and the trace itself is an inline
+``<script type="application/json">``. The page shows the tree as a collapsible outline
+coloured by each node's status at the selected tick, a timeline slider (arrow keys,
+Home/End), the bin picture of that tick (masks, ids, the target and its hidden
+silhouette drawn by :func:`bt_search.watch.pictures.draw_observation`; the planned
+action's object marked; the object id under the mouse as a tooltip), the blackboard
+summary and a small plot of v_t and reward over the episode. ``#tick=N`` in the URL
+selects tick N.
+
+Every tree node element carries ``data-node-id`` and ``data-status`` (the status at the
+selected tick), so a test can read the statuses from the DOM.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+
+from bt_search.watch.pictures import draw_observation
+from bt_search.watch.trace import NO_LABEL, Trace, load_trace
+
+SCALE = 2  # the picture is the camera image upscaled this much
+
+
+def _png_uri(img: np.ndarray) -> str:
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise OSError("could not encode a PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
+
+
+def _look(trace: Trace, tick: int, obs: dict) -> dict:
+    """One look's picture (a data URI) and its label image (base64 raw bytes, row-major)."""
+    rgb = trace.image(tick, "colour")
+    labels = trace.image(tick, "labels")
+    amodal = trace.image(tick, "target_amodal")
+    target_id = obs.get("target_id")
+    objects = []
+    if labels is not None:
+        ids = sorted(int(i) for i in np.unique(labels) if i != NO_LABEL)
+        if target_id is not None and target_id not in ids and amodal is not None:
+            ids.append(int(target_id))  # fully hidden: only its silhouette
+        for oid in ids:
+            modal = labels == oid
+            whole = amodal > 0 if oid == target_id and amodal is not None else modal
+            objects.append(SimpleNamespace(id=oid, modal=modal, amodal=whole))
+    gt = SimpleNamespace(target_id=target_id, objects=objects) if labels is not None else None
+    picture = draw_observation(
+        SimpleNamespace(rgb=rgb, ground_truth=gt), target_id=target_id, scale=SCALE
+    )
+    h, w = rgb.shape[:2]
+    look = {"image": _png_uri(picture), "width": w, "height": h, "labels": None}
+    if labels is not None:
+        look["labels"] = base64.b64encode(labels.astype(np.uint8).tobytes()).decode("ascii")
+        centres = {}
+        for o in objects:
+            vs, us = np.nonzero(o.modal if o.modal.any() else o.amodal)
+            if len(us):  # the visible pixel nearest the centroid: on the object
+                k = int(np.argmin((us - us.mean()) ** 2 + (vs - vs.mean()) ** 2))
+                centres[str(o.id)] = [int(us[k]), int(vs[k])]
+        look["centres"] = centres
+    return look
+
+
+def page_data(trace: Trace) -> dict:
+    """What the page's script reads: the tree, the ticks, one picture per look, the steps."""
+    looks: dict[str, dict] = {}
+    ticks = []
+    for rec in trace.ticks:
+        obs = rec.get("observation")
+        look = None
+        if obs is not None:
+            look = str(obs["index"])
+            if look not in looks:
+                looks[look] = _look(trace, rec["tick"], obs)
+        ticks.append(
+            {
+                k: rec.get(k)
+                for k in ("tick", "status", "nodes", "blackboard", "action", "quality")
+                + ("chooser", "outcome", "step", "timing")
+            }
+            | {"look": look}
+        )
+    result = trace.result or {}
+    return {
+        "tree": trace.header["tree"],
+        "seed": trace.header.get("seed"),
+        "heap_ref": trace.header.get("heap_ref"),
+        "ticks": ticks,
+        "looks": looks,
+        "steps": result.get("steps", []),
+        "result": {k: v for k, v in result.items() if k not in ("steps", "params")} or None,
+        "scale": SCALE,
+    }
+
+
+def replay_html(trace: Trace) -> str:
+    """The page as one string."""
+    data = json.dumps(page_data(trace), separators=(",", ":")).replace("</", "<\\/")
+    title = html.escape(f"{trace.header['tree']['name']}: episode replay")
+    return (
+        _PAGE.replace("@TITLE@", title)
+        .replace("@CSS@", _CSS)
+        .replace("@JS@", _JS)
+        .replace("@DATA@", data)
+    )
+
+
+def write_replay(trace_dir: str | Path, out: str | Path) -> Path:
+    """Write the replay page of the trace in ``trace_dir`` to ``out``; returns ``out``."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(replay_html(load_trace(trace_dir)), encoding="utf-8")
+    return out
+
+
+_PAGE = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>@TITLE@</title>
+<style>@CSS@</style>
+</head>
+<body>
+<header>
+  <h1 id="title">@TITLE@</h1>
+  <div id="summary"></div>
+  <div id="timeline">
+    <button id="prev" title="previous tick (left arrow)">&#9664;</button>
+    <input id="slider" type="range" min="1" max="1" value="1" aria-label="tick">
+    <button id="next" title="next tick (right arrow)">&#9654;</button>
+    <span id="ticklabel"></span>
+  </div>
+</header>
+<main>
+  <section id="treepane"><h2>Tree</h2><div id="tree"></div></section>
+  <section id="binpane">
+    <h2>Bin</h2>
+    <div id="bin"><img id="binimg" alt="the bin at this tick"><svg id="overlay"></svg></div>
+    <div id="caption"></div>
+    <h2>v<sub>t</sub> and reward</h2><div id="plot"></div>
+  </section>
+  <section id="bbpane"><h2>Blackboard</h2><div id="blackboard"></div></section>
+</main>
+<script type="application/json" id="trace-data">@DATA@</script>
+<script>@JS@</script>
+</body>
+</html>
+"""
+
+_CSS = """
+body { font: 13px/1.4 system-ui, sans-serif; margin: 0; color: #222; background: #fafafa; }
+header { padding: 8px 14px; background: #fff; border-bottom: 1px solid #ddd;
+  position: sticky; top: 0; z-index: 2; }
+h1 { font-size: 17px; margin: 0 0 2px; } h2 { font-size: 14px; margin: 10px 0 4px; }
+#timeline { display: flex; align-items: center; gap: 6px; margin-top: 4px; }
+#slider { flex: 1; } #ticklabel { min-width: 16em; font-weight: 600; }
+main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; }
+#treepane { flex: 1.1; min-width: 300px; } #binpane { flex: 0 0 auto; }
+#bbpane { flex: 1; min-width: 260px; }
+.node { margin-left: 16px; } #tree > .node { margin-left: 0; }
+.row { display: flex; gap: 6px; align-items: baseline; padding: 1px 4px; margin: 1px 0;
+  border-left: 4px solid #bbb; background: #eee; border-radius: 3px; }
+.row .toggle { width: 1em; cursor: pointer; user-select: none; color: #555; }
+.row .name { font-weight: 600; } .row .type { color: #666; font-size: 11px; }
+.row .msg { color: #333; font-style: italic; overflow-wrap: anywhere; }
+.node[data-status="SUCCESS"] > .row { background: #d7f2d7; border-left-color: #2e9b2e; }
+.node[data-status="FAILURE"] > .row { background: #f7d4d4; border-left-color: #c62828; }
+.node[data-status="RUNNING"] > .row { background: #fde9c2; border-left-color: #e69500; }
+.node[data-status="INVALID"] > .row { background: #e4e4f4; border-left-color: #77a; }
+.node[data-status="not ticked"] > .row { background: #f0f0f0; border-left-color: #bbb;
+  color: #888; }
+.node.chooser > .row { outline: 2px solid #c62828; }
+.node.collapsed > .node { display: none; }
+#bin { position: relative; line-height: 0; background: #333; }
+#overlay { position: absolute; left: 0; top: 0; pointer-events: none; }
+#caption { max-width: 640px; margin-top: 4px; }
+table { border-collapse: collapse; margin-bottom: 8px; }
+td, th { border: 1px solid #ddd; padding: 1px 6px; text-align: left; vertical-align: top; }
+th { background: #f0f0f0; } td.num { text-align: right; }
+tr.target td { background: #fff3cd; } tr.acted td { background: #fbe0e0; }
+#plot svg { background: #fff; border: 1px solid #ddd; }
+.legend { font-size: 11px; }
+"""
+
+_JS = r"""
+"use strict";
+(function () {
+  const D = JSON.parse(document.getElementById("trace-data").textContent);
+  const N = D.ticks.length;
+  const byId = {};
+  D.tree.nodes.forEach(function (n) { byId[n.id] = n; });
+  const els = {};
+  let current = 1;
+
+  function el(tag, attrs, text) {
+    const e = document.createElement(tag);
+    if (attrs) Object.keys(attrs).forEach(function (k) { e.setAttribute(k, attrs[k]); });
+    if (text !== undefined && text !== null) e.textContent = String(text);
+    return e;
+  }
+  function fmt(v) {
+    if (v === null || v === undefined) return "";
+    if (typeof v === "number") return Number.isInteger(v) ? String(v) : v.toFixed(3);
+    if (Array.isArray(v)) return "[" + v.map(fmt).join(", ") + "]";
+    if (typeof v === "object") return Object.keys(v).map(function (k) {
+      return k + ": " + fmt(v[k]); }).join(", ");
+    return String(v);
+  }
+
+  // -- the tree: one .node per tree node, children nested inside it --
+  function buildNode(n) {
+    const box = el("div", {"class": "node", "data-node-id": n.id, "data-status": "not ticked"});
+    const row = el("div", {"class": "row", "title": n.id});
+    const toggle = el("span", {"class": "toggle"}, n.children.length ? "\u25be" : "");
+    row.appendChild(toggle);
+    row.appendChild(el("span", {"class": "name"}, n.name));
+    row.appendChild(el("span", {"class": "type"}, n.type !== n.name ? n.type : ""));
+    row.appendChild(el("span", {"class": "status"}, ""));
+    row.appendChild(el("span", {"class": "msg"}, ""));
+    box.appendChild(row);
+    if (n.children.length) {
+      row.style.cursor = "pointer";
+      row.addEventListener("click", function () {
+        box.classList.toggle("collapsed");
+        toggle.textContent = box.classList.contains("collapsed") ? "\u25b8" : "\u25be";
+      });
+    }
+    n.children.forEach(function (c) { box.appendChild(buildNode(byId[c])); });
+    els[n.id] = box;
+    return box;
+  }
+  D.tree.nodes.filter(function (n) { return n.parent === null; })
+    .forEach(function (n) { document.getElementById("tree").appendChild(buildNode(n)); });
+
+  // -- the bin: picture, object under the mouse, action marker --
+  const img = document.getElementById("binimg");
+  const overlay = document.getElementById("overlay");
+  const labelCache = {};
+  function labelsOf(key) {
+    if (!(key in labelCache)) {
+      const look = D.looks[key];
+      if (!look.labels) { labelCache[key] = null; }
+      else {
+        const s = atob(look.labels);
+        const a = new Uint8Array(s.length);
+        for (let i = 0; i < s.length; i++) a[i] = s.charCodeAt(i);
+        labelCache[key] = a;
+      }
+    }
+    return labelCache[key];
+  }
+  img.addEventListener("mousemove", function (ev) {
+    const t = D.ticks[current - 1];
+    if (!t.look) { img.title = ""; return; }
+    const look = D.looks[t.look], lab = labelsOf(t.look);
+    const r = img.getBoundingClientRect();
+    const u = Math.floor((ev.clientX - r.left) / r.width * look.width);
+    const v = Math.floor((ev.clientY - r.top) / r.height * look.height);
+    if (!lab || u < 0 || v < 0 || u >= look.width || v >= look.height) { img.title = ""; return; }
+    const id = lab[v * look.width + u];
+    const tgt = t.blackboard && t.blackboard.target_id;
+    img.title = id === 255 ? "no object" : "object " + id + (id === tgt ? " (target)" : "");
+  });
+  const SVG = "http://www.w3.org/2000/svg";
+  function svg(tag, attrs, text) {
+    const e = document.createElementNS(SVG, tag);
+    Object.keys(attrs).forEach(function (k) { e.setAttribute(k, attrs[k]); });
+    if (text !== undefined) e.textContent = text;
+    return e;
+  }
+  function drawBin(t) {
+    while (overlay.firstChild) overlay.removeChild(overlay.firstChild);
+    const cap = document.getElementById("caption");
+    if (!t.look) { img.removeAttribute("src"); img.alt = "no look yet"; cap.textContent =
+      "No observation yet at this tick."; return; }
+    const look = D.looks[t.look];
+    img.src = look.image;
+    const w = look.width * D.scale, h = look.height * D.scale;
+    overlay.setAttribute("width", w); overlay.setAttribute("height", h);
+    overlay.setAttribute("viewBox", "0 0 " + w + " " + h);
+    let text = "Look " + t.look + ". Masks outlined with their ids; the target (amber) " +
+      "thick, its whole silhouette dotted.";
+    const a = t.action || (t.outcome && t.outcome.action);
+    if (a) {
+      const c = look.centres && look.centres[String(a.object)];
+      if (c) {
+        const x = (c[0] + 0.5) * D.scale, y = (c[1] + 0.5) * D.scale;
+        overlay.appendChild(svg("circle", {cx: x, cy: y, r: 14, fill: "none",
+          stroke: "#ff3c3c", "stroke-width": 3}));
+        overlay.appendChild(svg("line", {x1: x - 20, y1: y, x2: x + 20, y2: y,
+          stroke: "#ff3c3c", "stroke-width": 2}));
+        overlay.appendChild(svg("line", {x1: x, y1: y - 20, x2: x, y2: y + 20,
+          stroke: "#ff3c3c", "stroke-width": 2}));
+        overlay.appendChild(svg("text", {x: x + 18, y: y - 16, fill: "#fff",
+          stroke: "#000", "stroke-width": 3, "paint-order": "stroke",
+          "font-size": 14, "font-weight": "bold"}, a.primitive + " " + a.object));
+      }
+      text += " Red cross: the " + (t.action ? "planned " : "executed ") + a.primitive +
+        " on object " + a.object + " (quality " + fmt(a.quality) + ")" +
+        (t.chooser ? ", chosen by " + t.chooser.name : "") + ".";
+    }
+    if (t.outcome) text += " Outcome: " + t.outcome.outcome + " (" + t.outcome.message + ").";
+    cap.textContent = text;
+  }
+
+  // -- the blackboard: tables --
+  function table(headers, rows, rowClass) {
+    const tb = el("table");
+    if (headers) {
+      const tr = el("tr");
+      headers.forEach(function (h) { tr.appendChild(el("th", null, h)); });
+      tb.appendChild(tr);
+    }
+    rows.forEach(function (r, i) {
+      const tr = el("tr", rowClass ? {"class": rowClass(i)} : null);
+      r.forEach(function (c, j) {
+        tr.appendChild(el(j === 0 && !headers ? "th" : "td",
+          typeof c === "number" ? {"class": "num"} : null, fmt(c)));
+      });
+      tb.appendChild(tr);
+    });
+    return tb;
+  }
+  function drawBlackboard(t) {
+    const box = document.getElementById("blackboard");
+    box.textContent = "";
+    const bb = t.blackboard || {};
+    const ep = bb.episode || {};
+    const rows = [["tick status", t.status], ["target_id", bb.target_id],
+      ["priority", bb.priority], ["action (blackboard)", bb.action],
+      ["planned action", t.action ? t.action.primitive + " on " + t.action.object +
+        " q=" + fmt(t.quality) : ""],
+      ["chosen by", t.chooser ? t.chooser.name + " (" + t.chooser.id + ")" : ""],
+      ["outcome", t.outcome ? t.outcome.outcome + ": " + t.outcome.message : ""]];
+    Object.keys(ep).forEach(function (k) { rows.push(["episode." + k, ep[k]]); });
+    Object.keys(bb).forEach(function (k) {
+      if (["masks", "target_id", "priority", "action", "episode"].indexOf(k) < 0)
+        rows.push([k, bb[k]]);
+    });
+    box.appendChild(table(null, rows));
+    const masks = bb.masks || [];
+    if (masks.length) {
+      box.appendChild(el("h2", null, "Masks"));
+      const acted = t.action ? t.action.object : null;
+      box.appendChild(table(["id", "area", "centroid", "score"],
+        masks.map(function (m) { return [m.id, m.area, m.centroid, m.score]; }),
+        function (i) { return masks[i].id === bb.target_id ? "target" :
+          (masks[i].id === acted ? "acted" : ""); }));
+    }
+    if (t.timing) {
+      box.appendChild(el("h2", null, "Timing (s)"));
+      box.appendChild(table(null, Object.keys(t.timing).map(function (k) {
+        return [k, t.timing[k]]; })));
+    }
+  }
+
+  // -- v_t and reward over the episode's steps --
+  function drawPlot(t) {
+    const box = document.getElementById("plot");
+    box.textContent = "";
+    const steps = D.steps;
+    if (!steps.length) { box.textContent = "No actions in this episode."; return; }
+    const W = 400, H = 150, L = 34, R = 10, T = 10, B = 24;
+    const s = svg("svg", {width: W, height: H, viewBox: "0 0 " + W + " " + H});
+    let lo = 0, hi = 1;
+    steps.forEach(function (p) { [p.v_t, p.reward].forEach(function (v) {
+      if (typeof v === "number") { lo = Math.min(lo, v); hi = Math.max(hi, v); } }); });
+    const n = steps.length;
+    const X = function (i) { return L + (n === 1 ? (W - L - R) / 2 : i * (W - L - R) / (n - 1)); };
+    const Y = function (v) { return T + (hi - v) / (hi - lo) * (H - T - B); };
+    [lo, 0, hi].forEach(function (v) {
+      s.appendChild(svg("line", {x1: L, x2: W - R, y1: Y(v), y2: Y(v), stroke: "#ddd"}));
+      s.appendChild(svg("text", {x: L - 4, y: Y(v) + 4, "text-anchor": "end",
+        "font-size": 10}, v.toFixed(1)));
+    });
+    // the step done by this tick (the latest finished action)
+    let done = 0;
+    for (let i = 0; i < current; i++) if (D.ticks[i].step) done = D.ticks[i].step;
+    if (done) s.appendChild(svg("line", {x1: X(done - 1), x2: X(done - 1), y1: T,
+      y2: H - B, stroke: "#888", "stroke-dasharray": "3 3"}));
+    [["v_t", "#1f6fd1"], ["reward", "#d17a1f"]].forEach(function (kc) {
+      const pts = steps.map(function (p, i) { return X(i) + "," + Y(p[kc[0]]); });
+      s.appendChild(svg("polyline", {points: pts.join(" "), fill: "none",
+        stroke: kc[1], "stroke-width": 2}));
+      steps.forEach(function (p, i) {
+        s.appendChild(svg("circle", {cx: X(i), cy: Y(p[kc[0]]), r: 3, fill: kc[1]}));
+      });
+    });
+    steps.forEach(function (p, i) {
+      s.appendChild(svg("text", {x: X(i), y: H - 8, "text-anchor": "middle",
+        "font-size": 10}, String(i + 1)));
+    });
+    box.appendChild(s);
+    box.appendChild(el("div", {"class": "legend"},
+      "x: action number; blue v_t (target visibility), orange reward; dashed: done by this tick"));
+  }
+
+  // -- selecting a tick --
+  function show(k) {
+    k = Math.max(1, Math.min(N, k | 0));
+    current = k;
+    const t = D.ticks[k - 1];
+    D.tree.nodes.forEach(function (n) {
+      const st = (t.nodes[n.id] || {status: "not ticked", message: ""});
+      const box = els[n.id];
+      box.setAttribute("data-status", st.status);
+      box.classList.toggle("chooser", !!(t.chooser && t.chooser.id === n.id));
+      const row = box.firstChild;
+      row.querySelector(".status").textContent = st.status;
+      row.querySelector(".msg").textContent = st.message || "";
+    });
+    document.getElementById("slider").value = k;
+    document.getElementById("ticklabel").textContent = "tick " + k + " of " + N +
+      " \u2014 " + t.status + (t.step ? " \u2014 action " + t.step : "");
+    document.body.setAttribute("data-tick", String(k));
+    drawBin(t);
+    drawBlackboard(t);
+    drawPlot(t);
+    const want = "#tick=" + k;
+    if (location.hash !== want) history.replaceState(null, "", want);
+  }
+  function fromHash() {
+    const m = /tick=(\d+)/.exec(location.hash);
+    return m ? parseInt(m[1], 10) : N;
+  }
+
+  const slider = document.getElementById("slider");
+  slider.max = String(Math.max(1, N));
+  slider.addEventListener("input", function () { show(parseInt(slider.value, 10)); });
+  document.getElementById("prev").addEventListener("click", function () { show(current - 1); });
+  document.getElementById("next").addEventListener("click", function () { show(current + 1); });
+  document.addEventListener("keydown", function (ev) {
+    const step = {ArrowLeft: -1, ArrowRight: 1}[ev.key];
+    if (step) { show(current + step); ev.preventDefault(); }
+    else if (ev.key === "Home") { show(1); ev.preventDefault(); }
+    else if (ev.key === "End") { show(N); ev.preventDefault(); }
+  });
+  window.addEventListener("hashchange", function () { show(fromHash()); });
+
+  const r = D.result;
+  document.getElementById("summary").textContent = r ?
+    (r.success ? "SUCCESS" : "FAILURE" + (r.failure_mode ? " (" + r.failure_mode + ")" : "")) +
+    " in " + r.n_actions + " action(s); heap of " + r.heap_size + ", target object " +
+    r.target + ", seed " + D.seed + (D.heap_ref ? ", heap " + D.heap_ref.index + " of " +
+    D.heap_ref.heap_file : "") : "The trace ends before the episode did.";
+  if (N) show(fromHash());
+})();
+"""
