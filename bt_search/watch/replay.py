@@ -167,7 +167,7 @@ h1 { font-size: 17px; margin: 0 0 2px; } h2 { font-size: 14px; margin: 10px 0 4p
 #slider { flex: 1; } #ticklabel { min-width: 16em; font-weight: 600; }
 main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; }
 #treepane { flex: 1.1; min-width: 300px; } #binpane { flex: 0 0 auto; }
-#bbpane { flex: 1; min-width: 260px; }
+#bbpane { flex: 1; min-width: 260px; max-width: 420px; }
 .node { margin-left: 16px; } #tree > .node { margin-left: 0; }
 .row { display: flex; gap: 6px; align-items: baseline; padding: 1px 4px; margin: 1px 0;
   border-left: 4px solid #bbb; background: #eee; border-radius: 3px; }
@@ -186,8 +186,10 @@ main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; 
 #overlay { position: absolute; left: 0; top: 0; pointer-events: none; }
 #caption { max-width: 640px; margin-top: 4px; }
 table { border-collapse: collapse; margin-bottom: 8px; }
-td, th { border: 1px solid #ddd; padding: 1px 6px; text-align: left; vertical-align: top; }
-th { background: #f0f0f0; } td.num { text-align: right; }
+td, th { border: 1px solid #ddd; padding: 1px 6px; text-align: left; vertical-align: top;
+  overflow-wrap: anywhere; }
+th { background: #f0f0f0; white-space: nowrap; } td.num { text-align: right; }
+.kv td.num { text-align: left; }
 tr.target td { background: #fff3cd; } tr.acted td { background: #fbe0e0; }
 #plot svg { background: #fff; border: 1px solid #ddd; }
 .legend { font-size: 11px; }
@@ -345,10 +347,13 @@ _JS = r"""
       ["outcome", t.outcome ? t.outcome.outcome + ": " + t.outcome.message : ""]];
     Object.keys(ep).forEach(function (k) { rows.push(["episode." + k, ep[k]]); });
     Object.keys(bb).forEach(function (k) {
-      if (["masks", "target_id", "priority", "action", "episode"].indexOf(k) < 0)
-        rows.push([k, bb[k]]);
+      if (["masks", "target_id", "priority", "action", "episode"].indexOf(k) >= 0) return;
+      const v = bb[k];
+      if (v && typeof v === "object" && !Array.isArray(v))
+        Object.keys(v).forEach(function (j) { rows.push([k + "." + j, v[j]]); });
+      else rows.push([k, v]);
     });
-    box.appendChild(table(null, rows));
+    box.appendChild(table(null, rows)).className = "kv";
     const masks = bb.masks || [];
     if (masks.length) {
       box.appendChild(el("h2", null, "Masks"));
@@ -361,7 +366,7 @@ _JS = r"""
     if (t.timing) {
       box.appendChild(el("h2", null, "Timing (s)"));
       box.appendChild(table(null, Object.keys(t.timing).map(function (k) {
-        return [k, t.timing[k]]; })));
+        return [k, t.timing[k]]; }))).className = "kv";
     }
   }
 
@@ -379,7 +384,7 @@ _JS = r"""
     const n = steps.length;
     const X = function (i) { return L + (n === 1 ? (W - L - R) / 2 : i * (W - L - R) / (n - 1)); };
     const Y = function (v) { return T + (hi - v) / (hi - lo) * (H - T - B); };
-    [lo, 0, hi].forEach(function (v) {
+    [lo, 0, hi].filter(function (v, i, a) { return a.indexOf(v) === i; }).forEach(function (v) {
       s.appendChild(svg("line", {x1: L, x2: W - R, y1: Y(v), y2: Y(v), stroke: "#ddd"}));
       s.appendChild(svg("text", {x: L - 4, y: Y(v) + 4, "text-anchor": "end",
         "font-size": 10}, v.toFixed(1)));
