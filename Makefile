@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: demo test test-slow lint bench clean lock docs
+.PHONY: demo test test-slow lint bench clean lock docs chromium
 
 # Exact versions from requirements.lock (torch first: the CPU build on this disk), then the
 # project itself without resolving anything again.
@@ -38,7 +38,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 
-test: lint
+# The browser tests (tests/test_replay.py) open the replay page in Debian's chromium.
+chromium:
+	command -v chromium >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+
+test: lint chromium
 	$(BIN)/python -m pytest -q -n $(JOBS)
 
 test-slow: $(STAMP)

@@ -1,0 +1,114 @@
+"""The replay page (``bt-search replay``, docs/traces.md#replay) opened in a real headless
+Chromium (Debian's ``chromium``, which ``make`` installs): the DOM after the page's
+script ran shows, at the tick that ``#tick=N`` selects, each node's status as the trace
+recorded it; a screenshot is a real picture; the page fetches nothing from the network."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+from conftest import TREES
+
+from bt_search.cli import main
+from bt_search.watch.trace import NOT_TICKED, load_trace
+
+CHROMIUM = Path("/usr/bin/chromium")
+TREE = TREES / "largest_first_push.yaml"  # seed 2, five objects: three grasps, 4 ticks
+ROOT_ID = "largest_first_push.yaml:10:3"
+EXTRACTED_ID = "largest_first_push.yaml:11:7"
+PLAN_GRASP_ID = "largest_first_push.yaml:24:19"
+PUSH_BRANCH_ID = "largest_first_push.yaml:26:19"
+
+
+@pytest.fixture(scope="module")
+def page(tmp_path_factory) -> tuple[Path, Path]:
+    """(trace folder, replay page) of one traced episode."""
+    tmp = tmp_path_factory.mktemp("replay")
+    trace, html = tmp / "t", tmp / "episode.html"
+    assert main(["run", str(TREE), "--heap-size", "5", "--seed", "2", "--trace", str(trace)]) == 0
+    assert main(["replay", str(trace), "-o", str(html)]) == 0
+    return trace, html
+
+
+def _chromium(tmp: Path, url: str, *extra: str) -> str:
+    assert CHROMIUM.exists(), (
+        f"{CHROMIUM} is missing: `make` installs it (apt-get install chromium)"
+    )
+    cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"]
+    cmd += ["--no-first-run", "--disable-background-networking", "--disable-component-update"]
+    cmd += ["--disable-sync", f"--user-data-dir={tmp}", "--virtual-time-budget=3000", *extra, url]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=True)
+    return done.stdout
+
+
+class _Nodes(HTMLParser):
+    """``data-node-id`` -> ``data-status`` of every element that has both."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.status: dict[str, str] = {}
+        self.tick: str | None = None
+
+    def handle_starttag(self, tag: str, attrs: list) -> None:
+        a = dict(attrs)
+        if "data-node-id" in a:
+            self.status[a["data-node-id"]] = a.get("data-status")
+        if tag == "body":
+            self.tick = a.get("data-tick")
+
+
+def _statuses(html: Path, tick: int, tmp: Path) -> _Nodes:
+    p = _Nodes()
+    p.feed(_chromium(tmp, f"{html.resolve().as_uri()}#tick={tick}", "--dump-dom"))
+    return p
+
+
+def test_statuses_at_a_tick_are_the_traces(page, tmp_path):
+    trace_dir, html = page
+    t = load_trace(trace_dir)
+    assert len(t.ticks) == 4 and t.result["success"]
+    ids = [n["id"] for n in t.nodes]
+    for tick in (2, len(t.ticks)):
+        dom = _statuses(html, tick, tmp_path / f"profile{tick}")
+        assert dom.tick == str(tick)
+        assert list(dom.status) == ids  # every node drawn, in tree order
+        assert dom.status == {i: s["status"] for i, s in t.ticks[tick - 1]["nodes"].items()}
+        if tick == len(t.ticks):  # the last tick: only the root and target_extracted ticked
+            ticked = {i for i, s in dom.status.items() if s != NOT_TICKED}
+            assert ticked == {ROOT_ID, EXTRACTED_ID}
+            assert dom.status[ROOT_ID] == "SUCCESS"
+        else:  # a grasp tick: plan_grasp chose the action, the push branch never ticked
+            assert t.ticks[tick - 1]["chooser"]["id"] == PLAN_GRASP_ID
+            assert dom.status[PLAN_GRASP_ID] == "SUCCESS"
+            assert dom.status[PUSH_BRANCH_ID] == NOT_TICKED
+            assert dom.status[EXTRACTED_ID] == "FAILURE"
+
+
+def test_screenshot_is_a_picture(page, tmp_path):
+    import cv2
+
+    _, html = page
+    png = tmp_path / "shot.png"
+    url = f"{html.resolve().as_uri()}#tick=1"
+    _chromium(tmp_path / "profile", url, "--window-size=1400,900", f"--screenshot={png}")
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[:2] == (900, 1400)
+    # not a blank page: many colours (the bin picture, the status colours)
+    assert len({tuple(px) for px in img[::7, ::7].reshape(-1, 3)}) > 200
+
+
+def test_page_is_self_contained(page):
+    text = page[1].read_text()
+    assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", text, re.I)
+    assert not re.search(r"<(link|iframe)\b|<script[^>]*\bsrc\s*=|@import|url\(\s*['\"]?http", text)
+    assert "data:image/png;base64," in text
+    assert 'type="application/json"' in text
+
+
+def test_replay_of_no_trace_is_a_usage_error(tmp_path, capsys):
+    assert main(["replay", str(tmp_path), "-o", str(tmp_path / "x.html")]) == 2
+    assert "no trace.jsonl" in capsys.readouterr().err
