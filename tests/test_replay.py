@@ -112,3 +112,16 @@ def test_page_is_self_contained(page):
 def test_replay_of_no_trace_is_a_usage_error(tmp_path, capsys):
     assert main(["replay", str(tmp_path), "-o", str(tmp_path / "x.html")]) == 2
     assert "no trace.jsonl" in capsys.readouterr().err
+
+
+def test_bench_report_links_the_traced_episodes(tmp_path):
+    out = tmp_path / "bench"
+    args = ["bench", str(TREE), "--heap-size", "5", "--count", "1", "--seed", "2"]
+    assert main(args + ["--workers", "1", "--trace-first", "1", "--out", str(out)]) == 0
+    name = "largest_first_push-generated-5-1-2-0"
+    link = f"- [{name}](traces/{name}.html): SUCCESS in 1 action"
+    for _ in range(2):  # the run, then `bench --report` rebuilding it: one list, linked
+        md = (out / "summary.md").read_text()
+        assert md.count("## Traced episodes") == 1 and link in md
+        assert (out / "traces" / f"{name}.html").read_text().startswith("<!DOCTYPE html>")
+        assert main(["bench", "--report", str(out)]) == 0

@@ -3,6 +3,8 @@
 bt-search bench TREE... (--heaps FILE... | --heap-size N... --count K) [--seed S]
                 [--workers W] [--ray ADDRESS] [--set K=V ...] [--trace-first K] --out DIR
 bt-search bench --report DIR      # rebuild the report from DIR/results.jsonl alone
+
+Traced episodes (OUT/traces/*/) get a replay page each, linked from summary.md.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.trees or args.heaps or args.heap_size or args.out:
             raise UsageError("--report DIR takes no trees, heaps or --out")
         md = rebuild_report(Path(args.report))
+        link_traces(Path(args.report))
         print(f"wrote {md}")
         return 0
     if not args.trees:
@@ -64,6 +67,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     records = read_results(out / RESULTS)
     if args.trace_first:
         trace_first(args, out, records)
+    link_traces(out)
     errors = split_results(records)[1]
     if errors:  # run_bench listed them; the results file keeps every finished record
         print(
@@ -125,6 +129,45 @@ def trace_first(args: argparse.Namespace, out: Path, records: list[dict]) -> Non
         elif any(bench.get(k) != v for k, v in rerun.items()):
             print(f"bench: the traced rerun of {name} differs from its record", file=sys.stderr)
         print(f"trace: {trace}")
+
+
+TRACED = "## Traced episodes"
+
+
+def link_traces(out: Path) -> list[Path]:
+    """Write a replay page ``OUT/traces/<name>.html`` for every ``OUT/traces/<name>/``
+    trace and list them, linked, under "Traced episodes" at the end of ``summary.md``
+    (replacing an earlier such list). The report itself (``study``) knows nothing of
+    traces: the rooms ``study`` and ``watch`` stay apart, and this command joins them."""
+    from bt_search.watch.replay import write_replay
+    from bt_search.watch.trace import TRACE_FILE, load_trace
+
+    traces = sorted(p.parent for p in (out / "traces").glob(f"*/{TRACE_FILE}"))
+    md = out / "summary.md"
+    if not traces or not md.exists():
+        return []
+    lines = [
+        "",
+        TRACED,
+        "",
+        "Replay pages (`bt-search replay`, one self-contained HTML file each) of the episodes"
+        " that `--trace-first` traced:",
+        "",
+    ]
+    pages = []
+    for trace in traces:
+        page = write_replay(trace, trace.with_suffix(".html"))
+        pages.append(page)
+        r = load_trace(trace).result
+        what = "cut short" if r is None else ("SUCCESS" if r["success"] else "FAILURE")
+        if r is not None:
+            what += f" in {r['n_actions']} action{'s' if r['n_actions'] != 1 else ''}"
+        lines.append(f"- [{trace.name}](traces/{page.name}): {what}")
+    text = md.read_text()
+    head = text.split("\n" + TRACED + "\n")[0].rstrip("\n") + "\n"
+    md.write_text(head + "\n".join(lines) + "\n")
+    print(f"replay pages: {', '.join(str(p) for p in pages)}")
+    return pages
 
 
 def add_bench_commands(sub: argparse._SubParsersAction) -> None:
