@@ -433,7 +433,9 @@ _JS = r"""
     drawBlackboard(t);
     drawPlot(t);
     const want = "#tick=" + k;
-    if (location.hash !== want) history.replaceState(null, "", want);
+    if (location.hash !== want) {
+      try { history.replaceState(null, "", want); } catch (e) { /* some file:// pages */ }
+    }
   }
   function fromHash() {
     const m = /tick=(\d+)/.exec(location.hash);
