@@ -125,3 +125,21 @@ def test_bench_report_links_the_traced_episodes(tmp_path):
         assert md.count("## Traced episodes") == 1 and link in md
         assert (out / "traces" / f"{name}.html").read_text().startswith("<!DOCTYPE html>")
         assert main(["bench", "--report", str(out)]) == 0
+
+
+def test_keys_step_and_clicks_fold(page, tmp_path):
+    """A copy of the page with a script that presses keys and clicks (the page as
+    written, plus events): Left from tick 3 is tick 2, Home tick 1, Right tick 2; a click
+    on a composite's row folds its subtree."""
+    _, html = page
+    press = "".join(
+        f'document.dispatchEvent(new KeyboardEvent("keydown", {{key: "{k}"}}));'
+        for k in ("ArrowLeft", "Home", "ArrowRight")
+    )
+    click = f"document.querySelector('[data-node-id=\"{PUSH_BRANCH_ID}\"] > .row').click();"
+    copy = tmp_path / "events.html"
+    copy.write_text(html.read_text().replace("</body>", f"<script>{press}{click}</script></body>"))
+    dom = _chromium(tmp_path / "profile", f"{copy.as_uri()}#tick=3", "--dump-dom")
+    assert re.search(r'<body[^>]*data-tick="2"', dom)
+    folded = re.search(rf'<div class="([^"]*)" data-node-id="{re.escape(PUSH_BRANCH_ID)}"', dom)
+    assert folded and "collapsed" in folded.group(1).split()

@@ -129,8 +129,9 @@ def test_bench_trace_first_and_rerun_of_one_heap(heap_file, traced, tmp_path, ca
     # run --heaps FILE --index I reproduces the bench's record of heap I
     assert _stable(traced[1]) == _stable(records[1])
     # --trace-first 1: the first episode by work order, its trace's result is the record
-    dirs = sorted(p.name for p in (out / "traces").iterdir())
+    dirs = sorted(p.name for p in (out / "traces").iterdir() if p.is_dir())
     assert dirs == ["largest_first_push-five-0"]
+    assert (out / "traces" / "largest_first_push-five-0.html").is_file()  # its replay page
     t = load_trace(out / "traces" / dirs[0])
     assert t.header["heap_ref"] == {"heap_file": str(heap_file), "index": 0}
     assert _stable(t.result) == _stable(records[0])
