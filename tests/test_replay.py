@@ -17,11 +17,14 @@ from bt_search.cli import main
 from bt_search.watch.trace import NOT_TICKED, load_trace
 
 CHROMIUM = Path("/usr/bin/chromium")
-TREE = TREES / "largest_first_push.yaml"  # seed 2, five objects: three grasps, 4 ticks
+TREE = TREES / "largest_first_push.yaml"
+# five objects (heap 1 of test_traces.py's dataset): grasp, grasp, push, grasp; 5 ticks
+SEED = "457190280"
 ROOT_ID = "largest_first_push.yaml:10:3"
 EXTRACTED_ID = "largest_first_push.yaml:11:7"
 PLAN_GRASP_ID = "largest_first_push.yaml:24:19"
 PUSH_BRANCH_ID = "largest_first_push.yaml:26:19"
+PLAN_PUSH_ID = "largest_first_push.yaml:26:69"
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +32,7 @@ def page(tmp_path_factory) -> tuple[Path, Path]:
     """(trace folder, replay page) of one traced episode."""
     tmp = tmp_path_factory.mktemp("replay")
     trace, html = tmp / "t", tmp / "episode.html"
-    assert main(["run", str(TREE), "--heap-size", "5", "--seed", "2", "--trace", str(trace)]) == 0
+    assert main(["run", str(TREE), "--heap-size", "5", "--seed", SEED, "--trace", str(trace)]) == 0
     assert main(["replay", str(trace), "-o", str(html)]) == 0
     return trace, html
 
@@ -70,9 +73,9 @@ def _statuses(html: Path, tick: int, tmp: Path) -> _Nodes:
 def test_statuses_at_a_tick_are_the_traces(page, tmp_path):
     trace_dir, html = page
     t = load_trace(trace_dir)
-    assert len(t.ticks) == 4 and t.result["success"]
+    assert len(t.ticks) == 5 and t.result["success"]
     ids = [n["id"] for n in t.nodes]
-    for tick in (2, len(t.ticks)):
+    for tick in (2, 3, 5):
         dom = _statuses(html, tick, tmp_path / f"profile{tick}")
         assert dom.tick == str(tick)
         assert list(dom.status) == ids  # every node drawn, in tree order
@@ -81,6 +84,10 @@ def test_statuses_at_a_tick_are_the_traces(page, tmp_path):
             ticked = {i for i, s in dom.status.items() if s != NOT_TICKED}
             assert ticked == {ROOT_ID, EXTRACTED_ID}
             assert dom.status[ROOT_ID] == "SUCCESS"
+        elif tick == 3:  # the push: no grasp, plan_push chose it
+            assert t.ticks[tick - 1]["chooser"]["id"] == PLAN_PUSH_ID
+            assert dom.status[PLAN_GRASP_ID] == "FAILURE"
+            assert dom.status[PLAN_PUSH_ID] == "SUCCESS"
         else:  # a grasp tick: plan_grasp chose the action, the push branch never ticked
             assert t.ticks[tick - 1]["chooser"]["id"] == PLAN_GRASP_ID
             assert dom.status[PLAN_GRASP_ID] == "SUCCESS"

@@ -167,13 +167,15 @@ h1 { font-size: 17px; margin: 0 0 2px; } h2 { font-size: 14px; margin: 10px 0 4p
 #slider { flex: 1; } #ticklabel { min-width: 16em; font-weight: 600; }
 main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; }
 #treepane { flex: 1.1; min-width: 300px; } #binpane { flex: 0 0 auto; }
-#bbpane { flex: 1; min-width: 260px; max-width: 420px; }
+#bbpane { flex: 1; min-width: 260px; max-width: 380px; }
 .node { margin-left: 16px; } #tree > .node { margin-left: 0; }
-.row { display: flex; gap: 6px; align-items: baseline; padding: 1px 4px; margin: 1px 0;
+.row { display: flex; flex-wrap: wrap; column-gap: 6px; align-items: baseline;
+  padding: 1px 4px; margin: 1px 0;
   border-left: 4px solid #bbb; background: #eee; border-radius: 3px; }
 .row .toggle { width: 1em; cursor: pointer; user-select: none; color: #555; }
 .row .name { font-weight: 600; } .row .type { color: #666; font-size: 11px; }
-.row .msg { color: #333; font-style: italic; overflow-wrap: anywhere; }
+.row .msg { color: #333; font-style: italic; flex: 1 1 9em; min-width: 9em; }
+.row .msg:empty { display: none; } .row .status { white-space: nowrap; }
 .node[data-status="SUCCESS"] > .row { background: #d7f2d7; border-left-color: #2e9b2e; }
 .node[data-status="FAILURE"] > .row { background: #f7d4d4; border-left-color: #c62828; }
 .node[data-status="RUNNING"] > .row { background: #fde9c2; border-left-color: #e69500; }
@@ -184,7 +186,7 @@ main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; 
 .node.collapsed > .node { display: none; }
 #bin { position: relative; line-height: 0; background: #333; }
 #overlay { position: absolute; left: 0; top: 0; pointer-events: none; }
-#caption { max-width: 640px; margin-top: 4px; }
+#caption { margin-top: 4px; }
 table { border-collapse: collapse; margin-bottom: 8px; }
 td, th { border: 1px solid #ddd; padding: 1px 6px; text-align: left; vertical-align: top;
   overflow-wrap: anywhere; }
@@ -289,10 +291,14 @@ _JS = r"""
     const look = D.looks[t.look];
     img.src = look.image;
     const w = look.width * D.scale, h = look.height * D.scale;
+    document.getElementById("binpane").style.width = w + "px";
     overlay.setAttribute("width", w); overlay.setAttribute("height", h);
     overlay.setAttribute("viewBox", "0 0 " + w + " " + h);
-    let text = "Look " + t.look + ". Masks outlined with their ids; the target (amber) " +
-      "thick, its whole silhouette dotted.";
+    let taken = 1;
+    while (D.ticks[taken - 1].look !== t.look) taken++;
+    let text = "Look " + t.look + ", taken at tick " + taken +
+      (taken < t.tick ? " (the latest look: what happened since is not in it)" : "") +
+      ". Masks outlined with their ids; the target (amber) thick, its whole silhouette dotted.";
     const a = t.action || (t.outcome && t.outcome.action);
     if (a) {
       const c = look.centres && look.centres[String(a.object)];
@@ -408,7 +414,8 @@ _JS = r"""
     });
     box.appendChild(s);
     box.appendChild(el("div", {"class": "legend"},
-      "x: action number; blue v_t (target visibility), orange reward; dashed: done by this tick"));
+      "x: action number; blue: v_t (the best grasp quality on the target before the action), " +
+      "orange: reward; dashed: the last action done by this tick"));
   }
 
   // -- selecting a tick --
