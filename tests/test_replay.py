@@ -150,3 +150,27 @@ def test_keys_step_and_clicks_fold(page, tmp_path):
     assert re.search(r'<body[^>]*data-tick="2"', dom)
     folded = re.search(rf'<div class="([^"]*)" data-node-id="{re.escape(PUSH_BRANCH_ID)}"', dom)
     assert folded and "collapsed" in folded.group(1).split()
+
+
+def test_hover_names_the_object_under_the_mouse(page, tmp_path):
+    """The mouse over the target's centre (in a copy of the page, once the picture has
+    loaded) makes the picture's tooltip name it; the corner shows no object."""
+    trace_dir, html = page
+    t = load_trace(trace_dir)
+    target = t.ticks[0]["observation"]["target_id"]
+    move = (
+        'window.addEventListener("load", function () {'
+        'const D = JSON.parse(document.getElementById("trace-data").textContent);'
+        f'const c = D.looks["1"].centres["{target}"];'
+        'const img = document.getElementById("binimg"), r = img.getBoundingClientRect();'
+        "const at = function (u, v) { img.dispatchEvent(new MouseEvent('mousemove', {"
+        "clientX: r.left + (u + 0.5) * D.scale, clientY: r.top + (v + 0.5) * D.scale}));"
+        "return img.title; };"
+        'document.body.setAttribute("data-hover", at(c[0], c[1]) + "|" + at(0, 0));'
+        "});"
+    )
+    copy = tmp_path / "hover.html"
+    copy.write_text(html.read_text().replace("</body>", f"<script>{move}</script></body>"))
+    dom = _chromium(tmp_path / "profile", f"{copy.as_uri()}#tick=1", "--dump-dom")
+    hover = re.search(r'data-hover="([^"]*)"', dom)
+    assert hover and hover.group(1) == f"object {target} (target)|no object"
