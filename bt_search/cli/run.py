@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+import time
 from pathlib import Path
 
 from bt_search.cli.common import TREES_DIR, heap_size_arg, int_arg, make_backend, seed_arg
@@ -23,12 +25,26 @@ def run_one(
     trace: Path | None = None,
     heap: object = None,
     heap_ref: dict | None = None,
+    watch: str | None = None,
+    port: int = 0,
+    hold: float = 0.0,
 ):
     """Load, generate the heap (or take ``heap``), run; returns (result, final tree text).
 
     ``out``: pictures and result.json go there; ``trace``: the episode's trace
     (``docs/traces.md``) goes there. ``heap_ref`` names a dataset's heap in the trace.
+    ``watch``: ``"page"`` serves the live view on 127.0.0.1:``port`` (0: any free port)
+    from the trace (a temporary folder without ``trace``) and keeps serving ``hold``
+    seconds after the episode; ``"text"`` redraws the tree in the terminal every tick.
     """
+    if watch == "page" and trace is None:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="bt_search-live-") as tmp:
+            return run_one(
+                file, heap_size, seed, overrides, backend_name, out, capture_tree,
+                Path(tmp), heap, heap_ref, watch, port, hold,
+            )  # fmt: skip
     import py_trees
 
     from bt_search.language.loader import load_tree
@@ -36,12 +52,15 @@ def run_one(
     from bt_search.language.render import ascii_tree
     from bt_search.run.episode import run_episode
     from bt_search.run.planning import GraspPlanner
+    from bt_search.watch.live import LiveServer, TextWatch
     from bt_search.watch.pictures import contact_sheet, draw_observation, write_png
     from bt_search.watch.trace import TickRecorder, TraceWriter
 
     tree = load_tree(file, parse_overrides(overrides))
     backend = make_backend(backend_name, heap_size)
     writer = None
+    server = None
+    text_watch = TextWatch() if watch == "text" else None
     try:
         if heap is None:
             heap = backend.generate_heap(heap_size, seed)
@@ -51,6 +70,9 @@ def run_one(
                 trace, tree, seed, heap, heap_ref=heap_ref, backend=backend, planner=planner
             )
         recorder = writer.recorder if writer is not None else TickRecorder()
+        if watch == "page":
+            server = LiveServer(trace, port)
+            print(f"live view: {server.url}", file=sys.stderr, flush=True)
         frames: list = []
         first: dict = {}
         chosen: dict = {"by": None}
@@ -59,6 +81,8 @@ def run_one(
         def on_tick(bt, status) -> None:
             if writer is not None:
                 writer.on_tick(bt, status)
+            if text_watch is not None:
+                text_watch.on_tick(bt, status)
             if recorder.chooser is not None:
                 chosen["by"] = recorder.chooser.name
             episode = py_trees.blackboard.Blackboard.get("/episode")
@@ -79,6 +103,14 @@ def run_one(
         )
         if writer is not None:
             writer.finish(result)
+        if server is not None and hold > 0:
+            print(
+                f"live view: serving {hold:g} s more (Ctrl-C ends it)", file=sys.stderr, flush=True
+            )
+            try:
+                time.sleep(hold)
+            except KeyboardInterrupt:
+                print("live view: stopped", file=sys.stderr, flush=True)
         if out is not None:
             after = backend.observe()  # the backend is left in the episode's final state
             before = first.get("obs") or after
@@ -103,6 +135,8 @@ def run_one(
             (out / "result.json").write_text(json.dumps(record, indent=2) + "\n")
         return result, texts["tree"]
     finally:
+        if server is not None:
+            server.stop()
         if writer is not None:
             writer.close()
         backend.close()
@@ -175,6 +209,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         trace=trace,
         heap=heap,
         heap_ref=heap_ref,
+        watch=args.watch,
+        port=args.port,
+        hold=args.watch_hold,
     )
     if args.json:
         print(json.dumps({**result.to_json(), "environment": environment()}))
@@ -227,6 +264,24 @@ def add_run_commands(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--heaps", metavar="FILE", help="run a heap of this dataset (with --index)")
     run.add_argument(
         "--index", type=int_arg("--index"), metavar="I", help="the heap of --heaps to run"
+    )
+    run.add_argument(
+        "--watch",
+        nargs="?",
+        const="page",
+        choices=["page", "text"],
+        help="page (the default): serve the live view on 127.0.0.1 and print its URL; "
+        "text: redraw the tree with statuses in the terminal every tick",
+    )
+    run.add_argument(
+        "--port", type=int_arg("--port", 0), default=0, help="the live view's port (0: any free)"
+    )
+    run.add_argument(
+        "--watch-hold",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="keep serving the live view S seconds after the episode (Ctrl-C ends it)",
     )
     run.set_defaults(func=cmd_run)
 

@@ -72,47 +72,55 @@ def _look(trace: Trace, tick: int, obs: dict) -> dict:
     return look
 
 
+def tick_entry(trace: Trace, rec: dict, looks: dict[str, dict]) -> dict:
+    """What the page's script reads of one tick record; adds its look to ``looks`` if new."""
+    obs = rec.get("observation")
+    look = None
+    if obs is not None:
+        look = str(obs["index"])
+        if look not in looks:
+            looks[look] = _look(trace, rec["tick"], obs)
+    keys = ("tick", "status", "nodes", "blackboard", "action", "quality")
+    keys += ("chooser", "outcome", "step", "timing")
+    return {k: rec.get(k) for k in keys} | {"look": look}
+
+
+def result_part(result: dict | None) -> dict:
+    """The page's ``steps`` and ``result`` of an episode's result JSON (None: not ended)."""
+    result = result or {}
+    return {
+        "steps": result.get("steps", []),
+        "result": {k: v for k, v in result.items() if k not in ("steps", "params")} or None,
+    }
+
+
 def page_data(trace: Trace) -> dict:
     """What the page's script reads: the tree, the ticks, one picture per look, the steps."""
     looks: dict[str, dict] = {}
-    ticks = []
-    for rec in trace.ticks:
-        obs = rec.get("observation")
-        look = None
-        if obs is not None:
-            look = str(obs["index"])
-            if look not in looks:
-                looks[look] = _look(trace, rec["tick"], obs)
-        ticks.append(
-            {
-                k: rec.get(k)
-                for k in ("tick", "status", "nodes", "blackboard", "action", "quality")
-                + ("chooser", "outcome", "step", "timing")
-            }
-            | {"look": look}
-        )
-    result = trace.result or {}
+    ticks = [tick_entry(trace, rec, looks) for rec in trace.ticks]
     return {
         "tree": trace.header["tree"],
         "seed": trace.header.get("seed"),
         "heap_ref": trace.header.get("heap_ref"),
         "ticks": ticks,
         "looks": looks,
-        "steps": result.get("steps", []),
-        "result": {k: v for k, v in result.items() if k not in ("steps", "params")} or None,
+        **result_part(trace.result),
         "scale": SCALE,
     }
 
 
-def replay_html(trace: Trace) -> str:
-    """The page as one string."""
-    data = json.dumps(page_data(trace), separators=(",", ":")).replace("</", "<\\/")
-    title = html.escape(f"{trace.header['tree']['name']}: episode replay")
+def replay_html(trace: Trace, live: dict | None = None) -> str:
+    """The page as one string. ``live`` (the live view, :mod:`bt_search.watch.live`):
+    ``{"url": ..., "interval_ms": ...}``, the JSON endpoint the page polls for new ticks."""
+    data = page_data(trace) | ({"live": live} if live else {})
+    text = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
+    what = "live view" if live else "episode replay"
+    title = html.escape(f"{trace.header['tree']['name']}: {what}")
     return (
         _PAGE.replace("@TITLE@", title)
         .replace("@CSS@", _CSS)
         .replace("@JS@", _JS)
-        .replace("@DATA@", data)
+        .replace("@DATA@", text)
     )
 
 
@@ -201,7 +209,7 @@ _JS = r"""
 "use strict";
 (function () {
   const D = JSON.parse(document.getElementById("trace-data").textContent);
-  const N = D.ticks.length;
+  let N = D.ticks.length;
   const byId = {};
   D.tree.nodes.forEach(function (n) { byId[n.id] = n; });
   const els = {};
@@ -462,12 +470,49 @@ _JS = r"""
   });
   window.addEventListener("hashchange", function () { show(fromHash()); });
 
-  const r = D.result;
-  document.getElementById("summary").textContent = r ?
-    (r.success ? "SUCCESS" : "FAILURE" + (r.failure_mode ? " (" + r.failure_mode + ")" : "")) +
-    " in " + r.n_actions + " action(s); heap of " + r.heap_size + ", target object " +
-    r.target + ", seed " + D.seed + (D.heap_ref ? ", heap " + D.heap_ref.index + " of " +
-    D.heap_ref.heap_file : "") : "The trace ends before the episode did.";
+  function summary() {
+    const r = D.result;
+    document.getElementById("summary").textContent = r ?
+      (r.success ? "SUCCESS" : "FAILURE" + (r.failure_mode ? " (" + r.failure_mode + ")" : "")) +
+      " in " + r.n_actions + " action(s); heap of " + r.heap_size + ", target object " +
+      r.target + ", seed " + D.seed + (D.heap_ref ? ", heap " + D.heap_ref.index + " of " +
+      D.heap_ref.heap_file : "") : D.live ? "Live: the episode is running (" + N +
+      " tick(s) so far)." : "The trace ends before the episode did.";
+  }
+  summary();
   if (N) show(fromHash());
+
+  // -- the live view: poll the server for the ticks after the last one shown --
+  function merge(u) {
+    const follow = current >= N;  // showing the latest tick: keep showing the latest
+    Object.keys(u.looks || {}).forEach(function (k) { D.looks[k] = u.looks[k]; });
+    (u.ticks || []).forEach(function (t) { D.ticks[t.tick - 1] = t; });
+    D.steps = u.steps || D.steps;
+    D.result = u.result || null;
+    const grew = D.ticks.length !== N;
+    N = D.ticks.length;
+    slider.max = String(Math.max(1, N));
+    summary();
+    if (N && grew) show(follow ? N : current);
+  }
+  if (D.live) {
+    let misses = 0;
+    const poll = function () {
+      fetch(D.live.url + "?since=" + N, {cache: "no-store"})
+        .then(function (res) { return res.json(); })
+        .then(function (u) {
+          misses = 0;
+          merge(u);
+          document.body.setAttribute("data-live", u.done ? "done" : "running");
+          if (!u.done) setTimeout(poll, D.live.interval_ms);
+        })
+        .catch(function () {  // the server went away: retry a few times, then stop
+          document.body.setAttribute("data-live", "offline");
+          if (++misses < 5) setTimeout(poll, 1000);
+        });
+    };
+    document.body.setAttribute("data-live", "running");
+    poll();
+  }
 })();
 """
