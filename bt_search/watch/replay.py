@@ -13,6 +13,10 @@ selects tick N.
 
 Every tree node element carries ``data-node-id`` and ``data-status`` (the status at the
 selected tick), so a test can read the statuses from the DOM.
+
+The live view (:mod:`bt_search.watch.live`) serves the same page with no ticks and a
+``live`` entry in its data: the script then polls that URL for new ticks (:func:`tick_entry`
+records) and merges them in.
 """
 
 from __future__ import annotations
