@@ -28,6 +28,8 @@ def run_one(
     watch: str | None = None,
     port: int = 0,
     hold: float = 0.0,
+    supervisor: str | None = None,
+    host: str = "127.0.0.1",
 ):
     """Load, generate the heap (or take ``heap``), run; returns (result, final tree text).
 
@@ -36,14 +38,18 @@ def run_one(
     ``watch``: ``"page"`` serves the live view on 127.0.0.1:``port`` (0: any free port)
     from the trace (a temporary folder without ``trace``) and keeps serving ``hold``
     seconds after the episode; ``"text"`` redraws the tree in the terminal every tick.
+    ``supervisor`` (``human_select``): ``page`` (the live page's choice panel, served on
+    ``host``), ``terminal`` (stdin) or ``script:RULE``.
     """
+    if supervisor == "page" and watch != "page":
+        watch = "page"
     if watch == "page" and trace is None:
         import tempfile
 
         with tempfile.TemporaryDirectory(prefix="bt_search-live-") as tmp:
             return run_one(
                 file, heap_size, seed, overrides, backend_name, out, capture_tree,
-                Path(tmp), heap, heap_ref, watch, port, hold,
+                Path(tmp), heap, heap_ref, watch, port, hold, supervisor, host,
             )  # fmt: skip
     import py_trees
 
@@ -52,15 +58,31 @@ def run_one(
     from bt_search.language.render import ascii_tree
     from bt_search.run.episode import run_episode
     from bt_search.run.planning import GraspPlanner
+    from bt_search.run.supervisor import ScriptedSupervisor, TerminalSupervisor
     from bt_search.watch.live import LiveServer, TextWatch
     from bt_search.watch.pictures import contact_sheet, draw_observation, write_png
     from bt_search.watch.trace import TickRecorder, TraceWriter
 
     tree = load_tree(file, parse_overrides(overrides))
+    if supervisor is None and watch == "page":
+        asks = any(getattr(b, "leaf_name", None) == "human_select" for b in tree.root.iterate())
+        supervisor = "page" if asks else None  # the page's choice panel, for human_select
     backend = make_backend(backend_name, heap_size)
     writer = None
     server = None
     text_watch = TextWatch() if watch == "text" else None
+    sup = None
+    if supervisor == "terminal":
+        sup = TerminalSupervisor(sys.stdin, sys.stderr)
+    elif supervisor is not None and supervisor.startswith("script:"):
+        try:
+            sup = ScriptedSupervisor(supervisor.split(":", 1)[1])
+        except ValueError as e:
+            raise UsageError(f"--supervisor: {e}") from None
+    elif supervisor == "page":
+        from bt_search.run.supervisor import Supervisor
+
+        sup = Supervisor(name="page")
     try:
         if heap is None:
             heap = backend.generate_heap(heap_size, seed)
@@ -71,7 +93,8 @@ def run_one(
             )
         recorder = writer.recorder if writer is not None else TickRecorder()
         if watch == "page":
-            server = LiveServer(trace, port)
+            server = LiveServer(trace, port, supervisor=sup if supervisor == "page" else None,
+                                host=host)  # fmt: skip
             print(f"live view: {server.url}", file=sys.stderr, flush=True)
         frames: list = []
         first: dict = {}
@@ -79,6 +102,8 @@ def run_one(
         texts: dict[str, str] = {"tree": "", "previous": ""}
 
         def on_tick(bt, status) -> None:
+            if sup is not None and sup.current() is not None:
+                time.sleep(0.05)  # the tree waits for the person: tick at 20 Hz, not flat out
             if writer is not None:
                 writer.on_tick(bt, status)
             if text_watch is not None:
@@ -99,8 +124,10 @@ def run_one(
                 texts["previous"], texts["tree"] = text, text
 
         result = run_episode(
-            tree, backend, heap, seed, planner=planner, on_tick=on_tick, visitors=(recorder,)
-        )
+            tree, backend, heap, seed, planner=planner, on_tick=on_tick, visitors=(recorder,),
+            services={"supervisor": sup} if sup is not None else None,
+            max_ticks=10**7 if sup is not None else None,  # waits are bounded by the leaf
+        )  # fmt: skip
         if writer is not None:
             writer.finish(result)
         if server is not None and hold > 0:
@@ -197,6 +224,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         heap = dataset_heap(args.heaps, args.index)
         heap_size, seed = len(heap.models), heap.seed
         heap_ref = {"heap_file": args.heaps, "index": args.index}
+    if args.host != "127.0.0.1" and args.supervisor not in (None, "page"):
+        raise UsageError("--host is for the live page (--watch, --supervisor page)")
     heap_size = 15 if heap_size is None else heap_size
     seed = 0 if seed is None else seed
     result, _ = run_one(
@@ -212,6 +241,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         watch=args.watch,
         port=args.port,
         hold=args.watch_hold,
+        supervisor=args.supervisor,
+        host=args.host,
     )
     if args.json:
         print(json.dumps({**result.to_json(), "environment": environment()}))
@@ -282,6 +313,18 @@ def add_run_commands(sub: argparse._SubParsersAction) -> None:
         default=0.0,
         metavar="S",
         help="keep serving the live view S seconds after the episode (Ctrl-C ends it)",
+    )
+    run.add_argument(
+        "--supervisor",
+        metavar="WHO",
+        help="who answers human_select: page (the live page; the default with --watch), "
+        "terminal (type 'ID grasp|push' on stdin), script:largest_visible_target_first",
+    )
+    run.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="the page supervisor's address (not 127.0.0.1: every choice needs the token "
+        "printed with the URL)",
     )
     run.set_defaults(func=cmd_run)
 

@@ -15,6 +15,14 @@ result         backends.base.ActionResult | None      execute
 =============  =====================================  ==========================
 """
 
-from bt_search.leaves import conditions, execution, grasping, perception, pushing, ranking
+from bt_search.leaves import (
+    conditions,
+    execution,
+    grasping,
+    human,
+    perception,
+    pushing,
+    ranking,
+)
 
-__all__ = ["conditions", "execution", "grasping", "perception", "pushing", "ranking"]
+__all__ = ["conditions", "execution", "grasping", "human", "perception", "pushing", "ranking"]

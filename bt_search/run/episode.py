@@ -107,6 +107,7 @@ def run_episode(
     max_ticks: int | None = None,
     on_tick: object = None,
     visitors: tuple = (),
+    services: dict | None = None,
 ) -> EpisodeResult:
     """Reset ``backend`` to ``heap`` and tick ``tree`` until the root succeeds or fails.
 
@@ -115,7 +116,9 @@ def run_episode(
     ``max_ticks`` is a safety net for trees without a step guard (default 4N + 20 ticks;
     hitting it is failure mode ``step_limit``). ``on_tick(tree, status)`` is called
     after every tick (a live view or a trace hangs off it); ``visitors`` are extra
-    py_trees visitors (observers: they must only read) added to the tree's own.
+    py_trees visitors (observers: they must only read) added to the tree's own;
+    ``services`` are more keyword arguments of ``setup`` (``supervisor`` for
+    ``human_select``).
     """
     planner = planner or GraspPlanner()
     t_start = time.perf_counter()
@@ -127,7 +130,7 @@ def run_episode(
     visitor = FailureVisitor()
     bt.visitors.append(visitor)
     bt.visitors.extend(visitors)
-    bt.setup(backend=backend, planner=planner)
+    bt.setup(backend=backend, planner=planner, **(services or {}))
     timers0 = dict(getattr(backend, "timers", {}))
     plan0 = planner.timers["planning"]
     t_ticks = time.perf_counter()

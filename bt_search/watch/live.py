@@ -12,7 +12,9 @@ The server only reads the trace folder that the episode's :class:`TraceWriter` w
 
 from __future__ import annotations
 
+import hmac
 import json
+import secrets
 import sys
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -20,6 +22,7 @@ from pathlib import Path
 from typing import Any, TextIO
 from urllib.parse import parse_qs, urlsplit
 
+from bt_search.run.supervisor import Choice, Supervisor
 from bt_search.watch.replay import replay_html, result_part, tick_entry
 from bt_search.watch.trace import TRACE_FILE, Trace
 
@@ -60,13 +63,17 @@ class LiveTrace:
                 elif kind == "end" and self.trace is not None:
                     self.trace.result = rec["result"]
 
-    def page(self) -> str:
-        """The live page: the tree, no ticks (the script polls for them)."""
+    def page(self, choose: bool = False) -> str:
+        """The live page: the tree, no ticks (the script polls for them); with ``choose``
+        the supervisor's panel (click an object, then Grasp or Push)."""
         self.refresh()
         if self.trace is None:
             raise ValueError(f"{self.dir / TRACE_FILE}: no header yet")
         empty = Trace(self.dir, self.trace.header, [], None)
-        return replay_html(empty, live={"url": "/trace.json", "interval_ms": POLL_MS})
+        live = {"url": "/trace.json", "interval_ms": POLL_MS}
+        if choose:
+            live["choose"] = "/choose"
+        return replay_html(empty, live=live)
 
     def since(self, n: int) -> dict:
         """The ticks after the first ``n``, their looks, the steps and result so far."""
@@ -87,6 +94,9 @@ class LiveTrace:
 
 class _Handler(BaseHTTPRequestHandler):
     live: LiveTrace  # set on the subclass LiveServer makes
+    supervisor: Supervisor | None = None
+    token: str | None = None
+    token_required: bool = False
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - quiet
         pass
@@ -104,24 +114,79 @@ class _Handler(BaseHTTPRequestHandler):
         url = urlsplit(self.path)
         try:
             if url.path in ("/", "/index.html"):
-                self._send(200, self.live.page(), "text/html")
+                self._send(200, self.live.page(self.supervisor is not None), "text/html")
             elif url.path == "/trace.json":
                 since = parse_qs(url.query).get("since", ["0"])[0]
                 n = int(since) if since.isdigit() else 0
-                self._send(200, json.dumps(self.live.since(n)), "application/json")
+                data = self.live.since(n)
+                if self.supervisor is not None:
+                    q = self.supervisor.current()
+                    data["question"] = q.to_json() if q is not None else None
+                self._send(200, json.dumps(data), "application/json")
             else:
                 self._send(404, "not found\n", "text/plain")
         except (OSError, ValueError) as e:
             self._send(500, f"{type(e).__name__}: {e}\n", "text/plain")
 
+    def do_POST(self) -> None:  # noqa: N802 - http.server's name
+        """``/choose``: JSON ``{"object": ID, "primitive": "grasp"|"push"|"give_up",
+        "token": T}``; 200 taken, 409 no question open, 403 bad token, 400 bad body."""
+        if urlsplit(self.path).path != "/choose" or self.supervisor is None:
+            self._send(404, "not found\n", "text/plain")
+            return
+        try:
+            n = int(self.headers.get("Content-Length") or 0)
+            body = json.loads(self.rfile.read(min(n, 10_000)) or b"{}")
+            if not isinstance(body, dict):
+                raise ValueError("the body must be a JSON object")
+        except ValueError as e:
+            self._send(400, json.dumps({"error": str(e)}), "application/json")
+            return
+        given = body.get("token")
+        checked = self.token_required or given is not None
+        if checked and (
+            not isinstance(given, str) or not hmac.compare_digest(given, self.token or "")
+        ):
+            self._send(403, json.dumps({"error": "bad or missing token"}), "application/json")
+            return
+        try:
+            oid = body.get("object")
+            choice = Choice(int(oid) if oid is not None else None, str(body.get("primitive")))
+        except (TypeError, ValueError) as e:
+            self._send(400, json.dumps({"error": str(e)}), "application/json")
+            return
+        if not self.supervisor.offer(choice):
+            self._send(409, json.dumps({"error": "no question is open"}), "application/json")
+            return
+        self._send(200, json.dumps({"ok": True}), "application/json")
+
 
 class LiveServer:
     """Serves the live view of ``trace_dir`` on 127.0.0.1:``port`` (0: any free port) in
-    a background thread until :meth:`stop`. Use as a context manager."""
+    a background thread until :meth:`stop`. Use as a context manager.
 
-    def __init__(self, trace_dir: str | Path, port: int = 0) -> None:
-        handler = type("LiveHandler", (_Handler,), {"live": LiveTrace(trace_dir)})
-        self.httpd = ThreadingHTTPServer((HOST, port), handler)
+    With a ``supervisor`` the page gets its choice panel and ``POST /choose`` hands the
+    choice to it. A token is made for it; on another ``host`` than 127.0.0.1 every choice
+    must carry it, on 127.0.0.1 it is checked when given. :attr:`url` carries it in the
+    fragment (``#token=...``), which the browser never sends."""
+
+    def __init__(
+        self,
+        trace_dir: str | Path,
+        port: int = 0,
+        supervisor: Supervisor | None = None,
+        host: str = HOST,
+    ) -> None:
+        self.host = host
+        self.token = secrets.token_urlsafe(16) if supervisor is not None else None
+        attrs = {
+            "live": LiveTrace(trace_dir),
+            "supervisor": supervisor,
+            "token": self.token,
+            "token_required": supervisor is not None and host != HOST,
+        }
+        handler = type("LiveHandler", (_Handler,), attrs)
+        self.httpd = ThreadingHTTPServer((host, port), handler)
         self.httpd.daemon_threads = True
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
         self.thread.start()
@@ -134,7 +199,7 @@ class LiveServer:
     @property
     def url(self) -> str:
         host, port = self.address
-        return f"http://{host}:{port}/"
+        return f"http://{host}:{port}/" + (f"#token={self.token}" if self.token else "")
 
     def stop(self) -> None:
         self.httpd.shutdown()

@@ -160,6 +160,14 @@ _PAGE = """<!DOCTYPE html>
     <h2>Bin</h2>
     <div id="bin"><img id="binimg" alt="the bin at this tick"><svg id="overlay"></svg></div>
     <div id="caption"></div>
+    <div id="choose" hidden>
+      <span id="question">waiting for the tree</span><br>
+      <span id="selected">click an object in the bin</span>
+      <button id="grasp" disabled>Grasp</button>
+      <button id="push" disabled>Push</button>
+      <button id="giveup">Give up</button>
+      <span id="sent"></span>
+    </div>
     <h2>v<sub>t</sub> and reward</h2><div id="plot"></div>
   </section>
   <section id="bbpane"><h2>Blackboard</h2><div id="blackboard"></div></section>
@@ -199,6 +207,7 @@ main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; 
 #bin { position: relative; line-height: 0; background: #333; }
 #overlay { position: absolute; left: 0; top: 0; pointer-events: none; }
 #caption { margin-top: 4px; }
+#choose { margin-top: 6px; padding: 6px; border: 2px solid #d08a00; background: #fff8e6; }
 table { border-collapse: collapse; margin-bottom: 8px; }
 td, th { border: 1px solid #ddd; padding: 1px 6px; text-align: left; vertical-align: top;
   overflow-wrap: anywhere; }
@@ -213,6 +222,7 @@ _JS = r"""
 "use strict";
 (function () {
   const D = JSON.parse(document.getElementById("trace-data").textContent);
+  const TOKEN = (/token=([^&]+)/.exec(location.hash) || [])[1] || null;  // the live choice
   let N = D.ticks.length;
   const byId = {};
   D.tree.nodes.forEach(function (n) { byId[n.id] = n; });
@@ -451,7 +461,7 @@ _JS = r"""
     drawBin(t);
     drawBlackboard(t);
     drawPlot(t);
-    const want = "#tick=" + k;
+    const want = "#tick=" + k + (TOKEN ? "&token=" + TOKEN : "");
     if (location.hash !== want) {
       try { history.replaceState(null, "", want); } catch (e) { /* some file:// pages */ }
     }
@@ -499,6 +509,60 @@ _JS = r"""
     summary();
     if (N && grew) show(follow ? N : current);
   }
+  // -- the supervisor (trees/human.yaml): click an object, then Grasp or Push --
+  let selected = null, question = null;
+  function objectAt(ev) {
+    const t = D.ticks[current - 1];
+    if (!t || !t.look) return null;
+    const look = D.looks[t.look], lab = labelsOf(t.look);
+    const r = img.getBoundingClientRect();
+    const u = Math.floor((ev.clientX - r.left) / r.width * look.width);
+    const v = Math.floor((ev.clientY - r.top) / r.height * look.height);
+    if (!lab || u < 0 || v < 0 || u >= look.width || v >= look.height) return null;
+    const id = lab[v * look.width + u];
+    return id === 255 ? null : id;
+  }
+  function showQuestion(q) {
+    question = q;
+    const box = document.getElementById("choose");
+    box.setAttribute("data-open", q ? "yes" : "no");
+    document.getElementById("question").textContent = q ?
+      "Your choice for action " + (q.step + 1) + ": visible objects " + q.visible.join(", ") +
+      (q.target_id !== null ? " (target " + q.target_id + ")" : "") +
+      (q.rejected ? ". Not possible: " + q.rejected.why : "") :
+      (D.result ? "The episode ended." : "Waiting for the tree.");
+    const ok = !!q && selected !== null;
+    document.getElementById("grasp").disabled = !ok;
+    document.getElementById("push").disabled = !ok;
+  }
+  function choose(primitive) {
+    const body = {object: primitive === "give_up" ? null : selected, primitive: primitive};
+    if (TOKEN) body.token = TOKEN;
+    fetch(D.live.choose, {method: "POST", headers: {"Content-Type": "application/json"},
+                          body: JSON.stringify(body)})
+      .then(function (res) {
+        document.getElementById("sent").textContent = res.ok ?
+          "sent: " + primitive + (body.object !== null ? " object " + body.object : "") :
+          "not taken (" + res.status + ")";
+        document.body.setAttribute("data-sent", String(res.status));
+      });
+  }
+  if (D.live && D.live.choose) {
+    document.getElementById("choose").hidden = false;
+    img.addEventListener("click", function (ev) {
+      const id = objectAt(ev);
+      if (id === null) return;
+      selected = id;
+      document.getElementById("selected").textContent = "selected: object " + id;
+      document.body.setAttribute("data-selected", String(id));
+      showQuestion(question);
+    });
+    document.getElementById("grasp").addEventListener("click", function () { choose("grasp"); });
+    document.getElementById("push").addEventListener("click", function () { choose("push"); });
+    document.getElementById("giveup").addEventListener("click", function () {
+      choose("give_up");
+    });
+  }
   if (D.live) {
     let misses = 0;
     const poll = function () {
@@ -507,6 +571,7 @@ _JS = r"""
         .then(function (u) {
           misses = 0;
           merge(u);
+          if (D.live.choose) showQuestion(u.question || null);
           document.body.setAttribute("data-live", u.done ? "done" : "running");
           if (!u.done) setTimeout(poll, D.live.interval_ms);
         })
