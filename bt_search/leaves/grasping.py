@@ -22,6 +22,15 @@ def select_objects(priority: tuple[int, ...], target: int | None, which: str) ->
 
 Status = py_trees.common.Status
 
+# the grasp policies a leaf asks (plan_grasp, human_select)
+POLICIES_ARG = Arg(
+    "policies",
+    list[str],
+    list(GRASP_POLICIES),
+    "grasp policies to ask, in order",
+    choices=GRASP_POLICIES,
+)
+
 
 def _failed_grasp(step) -> bool:
     """Whether an executed step was a grasp that did not lift its object."""
@@ -42,13 +51,7 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
     """
 
     ARGS = (
-        Arg(
-            "policies",
-            list[str],
-            list(GRASP_POLICIES),
-            "grasp policies to ask, in order",
-            choices=GRASP_POLICIES,
-        ),
+        POLICIES_ARG,
         Arg("threshold", float, 0.15, "t(o) for objects other than the target", minimum=0.0),
         Arg(
             "target_threshold", float, None, "t(o) for the target (default: threshold)", minimum=0.0

@@ -8,7 +8,8 @@ import py_trees
 
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
-from bt_search.run.planning import GRASP_POLICIES
+from bt_search.leaves.grasping import POLICIES_ARG
+from bt_search.leaves.pushing import CENTER_ARG
 from bt_search.run.supervisor import Choice, Question
 
 Status = py_trees.common.Status
@@ -27,21 +28,9 @@ class HumanSelect(Leaf, leaf_name="human_select"):
     """
 
     ARGS = (
-        Arg(
-            "policies",
-            list[str],
-            list(GRASP_POLICIES),
-            "grasp policies to ask, in order",
-            choices=GRASP_POLICIES,
-        ),
+        POLICIES_ARG,
         Arg("threshold", float, 0.0, "least grasp quality accepted", minimum=0.0),
-        Arg(
-            "center",
-            str,
-            "auto",
-            "push line through: ground_truth centre of mass (sim), visible surface centroid",
-            choices=("auto", "ground_truth", "visible"),
-        ),
+        CENTER_ARG,
         Arg("timeout", float, 600.0, "seconds to wait for an answer, then give up", minimum=0.0),
     )
     READS = ("episode", "observation", "masks", "target_id")

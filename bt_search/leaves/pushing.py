@@ -10,6 +10,15 @@ from bt_search.leaves.grasping import OBJECT_FILTERS, select_objects
 
 Status = py_trees.common.Status
 
+# where the push line runs through (plan_push, human_select)
+CENTER_ARG = Arg(
+    "center",
+    str,
+    "auto",
+    "push line through: ground_truth centre of mass (sim), visible surface centroid",
+    choices=("auto", "ground_truth", "visible"),
+)
+
 
 class PlanPush(Leaf, leaf_name="plan_push"):
     """Walk the priority list and take the first valid push (quality 1).
@@ -27,13 +36,7 @@ class PlanPush(Leaf, leaf_name="plan_push"):
             "which entries of the priority list to consider",
             choices=OBJECT_FILTERS,
         ),
-        Arg(
-            "center",
-            str,
-            "auto",
-            "push line through: ground_truth centre of mass (sim), visible surface centroid",
-            choices=("auto", "ground_truth", "visible"),
-        ),
+        CENTER_ARG,
     )
     READS = ("observation", "priority", "masks", "target_id")
     WRITES = ("action",)

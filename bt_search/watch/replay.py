@@ -286,15 +286,20 @@ _JS = r"""
     }
     return labelCache[key];
   }
-  img.addEventListener("mousemove", function (ev) {
+  function labelAt(ev) {  // the label under the mouse (255: no object), -1 off the picture
     const t = D.ticks[current - 1];
-    if (!t.look) { img.title = ""; return; }
+    if (!t || !t.look) return -1;
     const look = D.looks[t.look], lab = labelsOf(t.look);
     const r = img.getBoundingClientRect();
     const u = Math.floor((ev.clientX - r.left) / r.width * look.width);
     const v = Math.floor((ev.clientY - r.top) / r.height * look.height);
-    if (!lab || u < 0 || v < 0 || u >= look.width || v >= look.height) { img.title = ""; return; }
-    const id = lab[v * look.width + u];
+    if (!lab || u < 0 || v < 0 || u >= look.width || v >= look.height) return -1;
+    return lab[v * look.width + u];
+  }
+  img.addEventListener("mousemove", function (ev) {
+    const t = D.ticks[current - 1];
+    const id = labelAt(ev);
+    if (id < 0) { img.title = ""; return; }
     const tgt = t.blackboard && t.blackboard.target_id;
     img.title = id === 255 ? "no object" : "object " + id + (id === tgt ? " (target)" : "");
   });
@@ -512,15 +517,8 @@ _JS = r"""
   // -- the supervisor (trees/human.yaml): click an object, then Grasp or Push --
   let selected = null, question = null;
   function objectAt(ev) {
-    const t = D.ticks[current - 1];
-    if (!t || !t.look) return null;
-    const look = D.looks[t.look], lab = labelsOf(t.look);
-    const r = img.getBoundingClientRect();
-    const u = Math.floor((ev.clientX - r.left) / r.width * look.width);
-    const v = Math.floor((ev.clientY - r.top) / r.height * look.height);
-    if (!lab || u < 0 || v < 0 || u >= look.width || v >= look.height) return null;
-    const id = lab[v * look.width + u];
-    return id === 255 ? null : id;
+    const id = labelAt(ev);
+    return id < 0 || id === 255 ? null : id;
   }
   function showQuestion(q) {
     question = q;
