@@ -1,7 +1,8 @@
 """The human supervisor (trees/human.yaml, docs/traces.md#human-supervisor): an episode
 whose choices arrive through the live page's ``POST /choose``, as the page's Grasp/Push
 buttons send them (the object picked through the label image the page clicks on), the
-token rule, the terminal supervisor through stdin, and the scripted clicker."""
+token rule, the terminal supervisor through stdin, the scripted clicker, and real
+clicks in headless Chromium (tests/cdp_pipe.py)."""
 
 from __future__ import annotations
 
@@ -179,3 +180,68 @@ def test_without_a_supervisor_the_leaf_fails(backend, planner):
     heap = backend.generate_heap(5, seed=1)
     r = run_episode(load_tree(TREE), backend, heap, 1, planner=planner)
     assert not r.success and "no supervisor service" in r.failure_message
+
+
+def test_a_real_click_in_chromium(tmp_path):
+    """The person's part done in headless Chromium: click the target in the bin picture
+    (its pixel from the label image), then the Grasp button, until the episode ends."""
+    from cdp_pipe import CHROMIUM, Browser
+
+    assert CHROMIUM.exists(), f"{CHROMIUM} is missing: `make` installs it"
+    cmd = CLI + ["run", str(TREE), "--heap-size", "5", "--seed", "1", "--json"]
+    cmd += ["--watch", "--watch-hold", "3"]  # --supervisor page: the default with --watch
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    browser = None
+    clicked = []
+    try:
+        url, _ = _url_from(proc)
+        base = url.split("#")[0]
+        browser = Browser(tmp_path / "profile")
+        browser.goto(url)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            data = json.loads(_get(base + "trace.json?since=0")[1])
+            if data["done"]:
+                break
+            q = data.get("question")
+            shown = browser.eval('document.getElementById("choose").getAttribute("data-open")')
+            tick = browser.eval('document.body.getAttribute("data-tick")')
+            latest = data["ticks"][-1]["look"] if data["ticks"] else None
+            ticks = data["ticks"]
+            on_page = ticks[int(tick) - 1]["look"] if tick and int(tick) <= len(ticks) else None
+            if q is None or shown != "yes" or latest is None or on_page != latest:
+                time.sleep(0.1)  # the page shows the bin the question is about
+                continue
+            look = data["looks"][latest]
+            labels = np.frombuffer(base64.b64decode(look["labels"]), np.uint8)
+            labels = labels.reshape(look["height"], look["width"])
+            vs, us = np.nonzero(labels == q["target_id"])
+            u, v = int(us[len(us) // 2]), int(vs[len(vs) // 2])
+            r = browser.rect("#binimg")
+            x = r["x"] + (u + 0.5) / look["width"] * r["width"]
+            y = r["y"] + (v + 0.5) / look["height"] * r["height"]
+            browser.click(x, y)
+            selected = browser.eval('document.body.getAttribute("data-selected")')
+            assert selected == str(q["target_id"]), selected
+            browser.click_element("#grasp")
+            for _ in range(50):
+                if browser.eval('document.body.getAttribute("data-sent")'):
+                    break
+                time.sleep(0.05)
+            if browser.eval('document.body.getAttribute("data-sent")') == "200":
+                clicked.append(q["target_id"])
+            browser.eval('document.body.removeAttribute("data-sent")')
+            time.sleep(0.3)
+        out, err = proc.communicate(timeout=15)
+    finally:
+        if browser is not None:
+            browser.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+    assert proc.returncode == 0, err
+    result = json.loads(out)
+    assert clicked and result["success"], (clicked, result)
+    assert [s["object"] for s in result["steps"]] == clicked[: len(result["steps"])]
