@@ -47,15 +47,29 @@ def _post(url: str, body: dict) -> tuple[int, dict]:
         return e.code, json.loads(e.read())
 
 
-def _click(data: dict, looks: dict, object_id: int) -> int:
-    """What the page's click handler finds: the label under a pixel of ``object_id`` in
-    the latest tick's picture (labels are row-major bytes, 255: no object)."""
-    look = looks[data["ticks"][-1]["look"]]
+def _pixel_of(look: dict, object_id: int) -> tuple[int, int, np.ndarray]:
+    """A pixel (u, v) of ``object_id`` in a look's label image (row-major bytes, 255: no
+    object), and the label image."""
     labels = np.frombuffer(base64.b64decode(look["labels"]), np.uint8)
     labels = labels.reshape(look["height"], look["width"])
     vs, us = np.nonzero(labels == object_id)
-    u, v = int(us[len(us) // 2]), int(vs[len(vs) // 2])
+    return int(us[len(us) // 2]), int(vs[len(vs) // 2]), labels
+
+
+def _click(data: dict, looks: dict, object_id: int) -> int:
+    """What the page's click handler finds at a pixel of ``object_id`` in the latest
+    tick's picture."""
+    u, v, labels = _pixel_of(looks[data["ticks"][-1]["look"]], object_id)
     return int(labels[v, u])
+
+
+def _steered(proc: subprocess.Popen, out: str, err: str, chosen: list[int]) -> dict:
+    """The run's result, after checking that it succeeded with the objects chosen."""
+    assert proc.returncode == 0, err
+    result = json.loads(out)
+    assert chosen and result["success"], (chosen, result)
+    assert [s["object"] for s in result["steps"]] == chosen[: len(result["steps"])]
+    return result
 
 
 def test_page_supervisor_drives_an_episode(tmp_path):
@@ -102,11 +116,7 @@ def test_page_supervisor_drives_an_episode(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=5)
-    assert proc.returncode == 0, err
-    result = json.loads(out)
-    assert sent and result["success"], (sent, result)
-    assert [s["object"] for s in result["steps"]] == sent[: len(result["steps"])]
-    assert result["steps"][-1]["target"]
+    assert _steered(proc, out, err, sent)["steps"][-1]["target"]
 
 
 def test_choose_token_rule(tmp_path):
@@ -215,10 +225,7 @@ def test_a_real_click_in_chromium(tmp_path):
                 time.sleep(0.1)  # the page shows the bin the question is about
                 continue
             look = data["looks"][latest]
-            labels = np.frombuffer(base64.b64decode(look["labels"]), np.uint8)
-            labels = labels.reshape(look["height"], look["width"])
-            vs, us = np.nonzero(labels == q["target_id"])
-            u, v = int(us[len(us) // 2]), int(vs[len(vs) // 2])
+            u, v, _ = _pixel_of(look, q["target_id"])
             r = browser.rect("#binimg")
             x = r["x"] + (u + 0.5) / look["width"] * r["width"]
             y = r["y"] + (v + 0.5) / look["height"] * r["height"]
@@ -241,7 +248,4 @@ def test_a_real_click_in_chromium(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=5)
-    assert proc.returncode == 0, err
-    result = json.loads(out)
-    assert clicked and result["success"], (clicked, result)
-    assert [s["object"] for s in result["steps"]] == clicked[: len(result["steps"])]
+    assert _steered(proc, out, err, clicked)["steps"][-1]["target"]
