@@ -148,23 +148,24 @@ class PybulletBackend:
         """Raise ValueError, saying which object and why, if ``heap`` cannot be loaded here:
         a model not in this backend's object set, or a pose that is no resting pose (a
         position more than 1 m from the bin, a quaternion not of unit length)."""
-        known = self.object_set.keys("all")
         reach = max(self.bin.inner_size) / 2 + 1.0
-        for i, (key, pose) in enumerate(zip(heap.models, heap.poses, strict=True)):
-            if key not in known:
+        xyz = heap.poses[:, :3]
+        norms = np.sqrt(np.sum(heap.poses[:, 3:] * heap.poses[:, 3:], axis=1))
+        off = (np.abs(xyz[:, :2]).max(axis=1) > reach) | ~((xyz[:, 2] >= -0.1) & (xyz[:, 2] <= 1.0))
+        for i, key in enumerate(heap.models):
+            if key not in self.object_set:  # the set's own lookup, not a scan of its keys
                 msg = f"object {i}: unknown object model {key!r}"
-                close = difflib.get_close_matches(key, known, n=1)
+                close = difflib.get_close_matches(key, self.object_set.keys("all"), n=1)
                 raise ValueError(msg + (f"; did you mean {close[0]!r}?" if close else ""))
-            x, y, z = (float(v) for v in pose[:3])
-            if max(abs(x), abs(y)) > reach or not -0.1 <= z <= 1.0:
+            if off[i]:
+                x, y, z = (float(v) for v in xyz[i])
                 raise ValueError(
                     f"object {i} ({key}): position ({x:.3f}, {y:.3f}, {z:.3f}) m is not in "
                     "the bin's world"
                 )
-            norm = float(np.sqrt(np.sum(pose[3:] * pose[3:])))
-            if abs(norm - 1.0) > 1e-6:
+            if abs(float(norms[i]) - 1.0) > 1e-6:
                 raise ValueError(
-                    f"object {i} ({key}): orientation quaternion has length {norm:.6g}, not 1"
+                    f"object {i} ({key}): orientation quaternion has length {norms[i]:.6g}, not 1"
                 )
 
     # ---- Backend protocol --------------------------------------------------------------
