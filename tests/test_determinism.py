@@ -68,10 +68,17 @@ MACHINES = {
 }
 
 
-@cache
-def digest(machine: str, native: bool = False, core: str | None = None) -> dict:
+def fresh_env() -> dict[str, str]:
+    """This process's environment without its CPU settings or the pin's opt-out, so a child
+    process starts as on a machine where nobody set them (the parent's pin included)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith(("NPY_", "OPENBLAS_"))}
     env.pop("BT_SEARCH_NATIVE_CPU", None)
+    return env
+
+
+@cache
+def digest(machine: str, native: bool = False, core: str | None = None) -> dict:
+    env = fresh_env()
     env.update(MACHINES[machine])
     if core is not None:
         env["OPENBLAS_CORETYPE"] = core
@@ -123,8 +130,7 @@ def test_numpy_imported_first_is_reported_unpinned():
         "from primitives.determinism import environment\n"
         "print(json.dumps(environment()))\n"
     )
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("NPY_", "OPENBLAS_"))}
-    env.pop("BT_SEARCH_NATIVE_CPU", None)
+    env = fresh_env()
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True
     )
