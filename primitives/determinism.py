@@ -115,8 +115,10 @@ def numpy_dispatch() -> tuple[list[str], list[str]]:
     return active, list(m.__cpu_baseline__)
 
 
+@cache
 def openblas_cores() -> dict[str, str]:
-    """The core type each loaded OpenBLAS (numpy's, scipy's) runs its kernels for."""
+    """The core type each loaded OpenBLAS (numpy's, scipy's) runs its kernels for (fixed
+    once loaded, so looked up once a process)."""
     import ctypes
     import importlib
 
