@@ -2,17 +2,17 @@
 
 Blackboard keys (the only way leaves talk to each other):
 
-=============  =====================================  ==========================
+=============  =====================================  ===================================
 key            value                                  written by
-=============  =====================================  ==========================
-episode        bt_search.run.state.EpisodeState         the episode runner
+=============  =====================================  ===================================
+episode        bt_search.run.state.EpisodeState       the episode runner
 observation    primitives.types.Observation           observe
 masks          tuple[ObjectMask, ...] (visible ones)  segment, recognize_target
 target_id      int | None                             recognize_target
 priority       tuple[int, ...] object ids             rank_objects
-action         Action | None                          plan_grasp, plan_push
+action         Action | None                          plan_grasp, plan_push, human_select
 result         backends.base.ActionResult | None      execute
-=============  =====================================  ==========================
+=============  =====================================  ===================================
 """
 
 from bt_search.leaves import (
