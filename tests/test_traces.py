@@ -58,7 +58,7 @@ def traced(heap_file, tmp_path_factory) -> tuple[Path, dict]:
 def test_trace_round_trip(traced):
     trace_dir, result = traced
     t = load_trace(trace_dir)
-    assert t.header["format"] == "bt_search-trace" and t.header["version"] == 1
+    assert t.header["format"] == "bt_search-trace" and t.header["version"] == 2
     assert t.header["seed"] == result["seed"] and "commit" in t.header["environment"]
     ids = [n["id"] for n in t.nodes]
     assert len(ids) == len(set(ids)) and ids[0].startswith("largest_first_push.yaml:")

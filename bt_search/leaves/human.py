@@ -71,8 +71,9 @@ class HumanSelect(Leaf, leaf_name="human_select"):
             self.feedback_message = why
             return Status.FAILURE
         sup.rejected = None
+        drawn = f" (largest overlap with region {list(choice.region)})" if choice.region else ""
         self.feedback_message = (
-            f"{sup.name}: {choice.primitive} object {choice.object} -> "
+            f"{sup.name}: {choice.primitive} object {choice.object}{drawn} -> "
             f"{action.primitive} quality {action.quality:.2f}"
         )
         return Status.SUCCESS
@@ -88,6 +89,7 @@ class HumanSelect(Leaf, leaf_name="human_select"):
             last_step=(last.object, last.primitive, last.outcome) if last else None,
             rejected=rejected,
             step=len(steps),
+            masks={i: m.mask for i, m in masks.items()},  # a drawn region -> an object
         )
 
     def _plan(self, choice: Choice, masks: dict):

@@ -14,15 +14,21 @@ import threading
 from dataclasses import dataclass, field
 from typing import TextIO
 
+import numpy as np
+
 PRIMITIVES = ("grasp", "push", "give_up")
 
 
 @dataclass(frozen=True)
 class Choice:
-    """An object id and a primitive (``grasp``, ``push``), or ``give_up`` (no object)."""
+    """An object id and a primitive (``grasp``, ``push``), or ``give_up`` (no object).
+
+    ``region`` (u0, v0, u1, v1), pixels of the look: the rectangle the person drew, when
+    the object was chosen by a region (:func:`object_in_region`) rather than a click."""
 
     object: int | None
     primitive: str
+    region: tuple[int, int, int, int] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if self.primitive not in PRIMITIVES:
@@ -34,13 +40,16 @@ class Choice:
 @dataclass(frozen=True)
 class Question:
     """What the person sees: the visible objects (id -> visible area in pixels), the
-    recognised target, the last executed step and the choice just rejected, if any."""
+    recognised target, the last executed step and the choice just rejected, if any.
+    ``masks`` (id -> boolean image, the tree's visible masks) lets a drawn region be
+    mapped to an object (:func:`object_in_region`); it is not sent to the page."""
 
     visible: dict[int, int]
     target_id: int | None
     last_step: tuple[int, str, str] | None = None  # object, primitive, outcome
     rejected: tuple[Choice, str] | None = None  # the choice and why
     step: int = 0
+    masks: dict[int, np.ndarray] | None = field(default=None, compare=False, repr=False)
 
     def to_json(self) -> dict:
         return {
@@ -59,6 +68,38 @@ class Question:
             ),  # fmt: skip
             "step": self.step,
         }
+
+
+def parse_region(value: object) -> tuple[int, int, int, int]:
+    """``[u0, v0, u1, v1]``: two opposite corners of a rectangle in pixels of the look
+    (any order); ValueError if it is not four numbers."""
+    if not isinstance(value, list | tuple) or len(value) != 4:
+        raise ValueError("region must be [u0, v0, u1, v1] (pixels of the look)")
+    if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
+        raise ValueError("region must be four numbers")
+    if not all(np.isfinite(float(x)) for x in value):
+        raise ValueError("region must be four finite numbers")
+    u0, v0, u1, v1 = (int(np.floor(float(x))) for x in value)
+    return min(u0, u1), min(v0, v1), max(u0, u1), max(v0, v1)
+
+
+def object_in_region(
+    masks: dict[int, np.ndarray], region: tuple[int, int, int, int]
+) -> tuple[int | None, dict[int, int]]:
+    """The visible object whose mask has the most pixels inside ``region`` (columns u0..u1,
+    rows v0..v1, both ends included; :func:`parse_region`), ties to the smaller id, and
+    every overlapping object's pixel count; None if the region overlaps no mask."""
+    u0, v0, u1, v1 = region
+    overlap: dict[int, int] = {}
+    for oid, mask in masks.items():
+        h, w = mask.shape[:2]
+        rows = slice(max(0, v0), max(0, min(h, v1 + 1)))
+        n = int(np.count_nonzero(mask[rows, max(0, u0) : max(0, min(w, u1 + 1))]))
+        if n:
+            overlap[int(oid)] = n
+    if not overlap:
+        return None, overlap
+    return min(overlap, key=lambda i: (-overlap[i], i)), overlap
 
 
 @dataclass

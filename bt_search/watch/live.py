@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, TextIO
 from urllib.parse import parse_qs, urlsplit
 
-from bt_search.run.supervisor import Choice, Supervisor
+from bt_search.run.supervisor import Choice, Supervisor, object_in_region, parse_region
 from bt_search.watch.replay import replay_html, result_part, tick_entry
 from bt_search.watch.trace import TRACE_FILE, Trace
 
@@ -110,8 +110,21 @@ class _Handler(BaseHTTPRequestHandler):
         self.end_headers()
         self.wfile.write(data)
 
+    def _allowed(self, given: object) -> bool:
+        """The token rule: where it is required (not 127.0.0.1) ``given`` must be the
+        token; elsewhere a given token is checked and none is fine."""
+        if given is None:
+            return not self.token_required
+        return isinstance(given, str) and hmac.compare_digest(given, self.token or "")
+
+    def _refuse(self) -> None:
+        self._send(403, json.dumps({"error": "bad or missing token"}), "application/json")
+
     def do_GET(self) -> None:  # noqa: N802 - http.server's name
         url = urlsplit(self.path)
+        if not self._allowed(parse_qs(url.query).get("token", [None])[0]):
+            self._refuse()  # every path, also one that does not exist
+            return
         try:
             if url.path in ("/", "/index.html"):
                 self._send(200, self.live.page(self.supervisor is not None), "text/html")
@@ -130,8 +143,17 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_POST(self) -> None:  # noqa: N802 - http.server's name
         """``/choose``: JSON ``{"object": ID, "primitive": "grasp"|"push"|"give_up",
-        "token": T}``; 200 taken, 409 no question open, 403 bad token, 400 bad body."""
-        if urlsplit(self.path).path != "/choose" or self.supervisor is None:
+        "token": T}``, or ``"region": [u0, v0, u1, v1]`` (pixels of the look) in place of
+        the object: the visible mask with the largest overlap with it. 200 taken (with the
+        object), 409 no question open, 403 bad token, 400 bad body, 422 a region that
+        overlaps no visible object."""
+        url = urlsplit(self.path)
+        query = parse_qs(url.query).get("token", [None])[0]  # the body may carry it instead
+        elsewhere = url.path != "/choose" or self.supervisor is None
+        if not self._allowed(query) and (query is not None or elsewhere):
+            self._refuse()
+            return
+        if elsewhere:
             self._send(404, "not found\n", "text/plain")
             return
         try:
@@ -140,25 +162,47 @@ class _Handler(BaseHTTPRequestHandler):
             if not isinstance(body, dict):
                 raise ValueError("the body must be a JSON object")
         except ValueError as e:
-            self._send(400, json.dumps({"error": str(e)}), "application/json")
+            if not self._allowed(query):
+                self._refuse()
+            else:
+                self._send(400, json.dumps({"error": str(e)}), "application/json")
             return
-        given = body.get("token")
-        checked = self.token_required or given is not None
-        if checked and (
-            not isinstance(given, str) or not hmac.compare_digest(given, self.token or "")
-        ):
-            self._send(403, json.dumps({"error": "bad or missing token"}), "application/json")
+        if not self._allowed(body.get("token", query)):
+            self._refuse()
             return
         try:
-            oid = body.get("object")
-            choice = Choice(int(oid) if oid is not None else None, str(body.get("primitive")))
+            choice = self._choice(body)
         except (TypeError, ValueError) as e:
             self._send(400, json.dumps({"error": str(e)}), "application/json")
+            return
+        except LookupError as e:  # a region on no object, or no question to map it with
+            code = 422 if self.supervisor.current() is not None else 409
+            self._send(code, json.dumps({"error": e.args[0]}), "application/json")
             return
         if not self.supervisor.offer(choice):
             self._send(409, json.dumps({"error": "no question is open"}), "application/json")
             return
-        self._send(200, json.dumps({"ok": True}), "application/json")
+        self._send(200, json.dumps({"ok": True, "object": choice.object}), "application/json")
+
+    def _choice(self, body: dict) -> Choice:
+        """The body's choice; a region is mapped to the object it overlaps most in the
+        open question's masks (LookupError: no question, or it overlaps none)."""
+        prim = str(body.get("primitive"))
+        if body.get("region") is None:
+            oid = body.get("object")
+            return Choice(int(oid) if oid is not None else None, prim)
+        if prim not in ("grasp", "push"):
+            raise ValueError("a region goes with grasp or push")
+        if body.get("object") is not None:
+            raise ValueError("give an object or a region, not both")
+        region = parse_region(body["region"])
+        q = self.supervisor.current()
+        if q is None:
+            raise LookupError("no question is open")
+        oid, _ = object_in_region(q.masks or {}, region)
+        if oid is None:
+            raise LookupError(f"the region {list(region)} overlaps no visible object")
+        return Choice(oid, prim, region=region)
 
 
 class LiveServer:
@@ -166,9 +210,13 @@ class LiveServer:
     a background thread until :meth:`stop`. Use as a context manager.
 
     With a ``supervisor`` the page gets its choice panel and ``POST /choose`` hands the
-    choice to it. A token is made for it; on another ``host`` than 127.0.0.1 every choice
-    must carry it, on 127.0.0.1 it is checked when given. :attr:`url` carries it in the
-    fragment (``#token=...``), which the browser never sends."""
+    choice to it. A token is made for it, and for any other ``host`` than 127.0.0.1. On
+    another host every request (the page, ``/trace.json``, a choice, any path) must carry
+    it (``?token=`` in the URL, or ``"token"`` in a choice's body), else 403, and
+    :attr:`url` carries it in the query; the page passes it on to its own requests. On
+    127.0.0.1 a given token is checked and none is needed: :attr:`url` carries it in the
+    fragment (``#token=...``), which the browser never sends, and the page puts it in
+    each choice."""
 
     def __init__(
         self,
@@ -178,12 +226,14 @@ class LiveServer:
         host: str = HOST,
     ) -> None:
         self.host = host
-        self.token = secrets.token_urlsafe(16) if supervisor is not None else None
+        self.token_required = host != HOST
+        made = supervisor is not None or self.token_required
+        self.token = secrets.token_urlsafe(16) if made else None
         attrs = {
             "live": LiveTrace(trace_dir),
             "supervisor": supervisor,
             "token": self.token,
-            "token_required": supervisor is not None and host != HOST,
+            "token_required": self.token_required,
         }
         handler = type("LiveHandler", (_Handler,), attrs)
         self.httpd = ThreadingHTTPServer((host, port), handler)
@@ -199,6 +249,8 @@ class LiveServer:
     @property
     def url(self) -> str:
         host, port = self.address
+        if self.token_required:
+            return f"http://{host}:{port}/?token={self.token}"
         return f"http://{host}:{port}/" + (f"#token={self.token}" if self.token else "")
 
     def stop(self) -> None:

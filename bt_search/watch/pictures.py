@@ -4,41 +4,67 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from primitives.geometry import project_points
-from primitives.types import Action, Observation, ParallelJawGrasp, Push, SuctionGrasp
+from primitives.types import Action, Observation
 
 TARGET_BGR = (0, 215, 255)  # amber
 ACTION_BGR = (60, 60, 255)  # red
 TEXT_BGR = (255, 255, 255)
 
 
-def _pixels(obs: Observation, points: list, scale: float) -> list[tuple[int, int]]:
-    uv, _ = project_points(obs.K, obs.T_world_camera, np.asarray(points, dtype=float))
-    return [(int(round(u * scale)), int(round(v * scale))) for u, v in uv]
+def action_pixels(K: np.ndarray, T_world_camera: np.ndarray, action: Any) -> dict | None:
+    """Where :func:`draw_action` draws ``action`` (an Action, or its trace JSON,
+    ``bt_search.watch.trace.action_json``), in pixels (u, v) of the camera image, not
+    scaled: ``{"kind": "parallel_jaw", "jaws": [p1, p2], "fingers": [[q1, q2], [q3, q4]]}``
+    (the line between the jaw tips and a finger across each end), ``{"kind": "suction",
+    "point": p}`` or ``{"kind": "push", "start": p1, "end": p2}``; None for another kind."""
+    get = action.get if isinstance(action, dict) else lambda k: getattr(action, k)
+    kind = get("primitive")
+
+    def px(*points: Any) -> list[list[float]]:
+        uv, _ = project_points(K, T_world_camera, np.asarray(points, dtype=float))
+        return [[float(u), float(v)] for u, v in uv]
+
+    if kind == "parallel_jaw":
+        c, a = np.asarray(get("center"), float), np.asarray(get("axis"), float)
+        half = a * float(get("width")) / 2
+        perp = np.array([-a[1], a[0], 0.0]) * 0.008
+        fingers = [px(end - perp, end + perp) for end in (c - half, c + half)]
+        return {"kind": kind, "jaws": px(c - half, c + half), "fingers": fingers}
+    if kind == "suction":
+        return {"kind": kind, "point": px(get("point"))[0]}
+    if kind == "push":
+        start, end = px(get("start"), get("end"))
+        return {"kind": kind, "start": start, "end": end}
+    return None
 
 
 def draw_action(img: np.ndarray, obs: Observation, action: Action, scale: float) -> None:
     """Draw a grasp (jaws), a suction point (cup) or a push (arrow) onto ``img`` in place."""
-    if isinstance(action, ParallelJawGrasp):
-        c, a = np.asarray(action.center), np.asarray(action.axis)
-        half = a * action.width / 2
-        (p1, p2) = _pixels(obs, [c - half, c + half], scale)
-        cv2.line(img, p1, p2, ACTION_BGR, 2, cv2.LINE_AA)
-        perp = np.array([-a[1], a[0], 0.0]) * 0.008
-        for end in (c - half, c + half):
-            q1, q2 = _pixels(obs, [end - perp, end + perp], scale)
-            cv2.line(img, q1, q2, ACTION_BGR, 3, cv2.LINE_AA)
-    elif isinstance(action, SuctionGrasp):
-        (p,) = _pixels(obs, [action.point], scale)
+    marks = action_pixels(obs.K, obs.T_world_camera, action)
+
+    def at(p: list[float]) -> tuple[int, int]:
+        return int(round(p[0] * scale)), int(round(p[1] * scale))
+
+    if marks is None:
+        return
+    if marks["kind"] == "parallel_jaw":
+        cv2.line(img, *map(at, marks["jaws"]), ACTION_BGR, 2, cv2.LINE_AA)
+        for finger in marks["fingers"]:
+            cv2.line(img, *map(at, finger), ACTION_BGR, 3, cv2.LINE_AA)
+    elif marks["kind"] == "suction":
+        p = at(marks["point"])
         cv2.circle(img, p, int(5 * scale), ACTION_BGR, 2, cv2.LINE_AA)
         cv2.circle(img, p, 2, ACTION_BGR, -1)
-    elif isinstance(action, Push):
-        p1, p2 = _pixels(obs, [action.start, action.end], scale)
-        cv2.arrowedLine(img, p1, p2, ACTION_BGR, 2, cv2.LINE_AA, tipLength=0.15)
+    else:
+        cv2.arrowedLine(
+            img, at(marks["start"]), at(marks["end"]), ACTION_BGR, 2, cv2.LINE_AA, tipLength=0.15
+        )
 
 
 def draw_observation(

@@ -30,7 +30,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 
-from bt_search.watch.pictures import draw_observation
+from bt_search.watch.pictures import action_pixels, draw_observation
 from bt_search.watch.trace import NO_LABEL, Trace, load_trace
 
 SCALE = 2  # the picture is the camera image upscaled this much
@@ -86,7 +86,19 @@ def tick_entry(trace: Trace, rec: dict, looks: dict[str, dict]) -> dict:
             looks[look] = _look(trace, rec["tick"], obs)
     keys = ("tick", "status", "nodes", "blackboard", "action", "quality")
     keys += ("chooser", "outcome", "step", "timing")
-    return {k: rec.get(k) for k in keys} | {"look": look}
+    return {k: rec.get(k) for k in keys} | {"look": look, "marks": action_marks(rec)}
+
+
+def action_marks(rec: dict) -> dict | None:
+    """The tick's planned (or just executed) action projected into its look, as
+    :func:`bt_search.watch.pictures.action_pixels` gives it (pixels of the camera image);
+    None without an action, or without a camera model (a version 1 trace)."""
+    camera = (rec.get("observation") or {}).get("camera")
+    outcome = rec.get("outcome") or {}
+    action = rec.get("action") or outcome.get("action")
+    if camera is None or action is None:
+        return None
+    return action_pixels(np.asarray(camera["K"]), np.asarray(camera["T_world_camera"]), action)
 
 
 def result_part(result: dict | None) -> dict:
@@ -158,11 +170,15 @@ _PAGE = """<!DOCTYPE html>
   <section id="treepane"><h2>Tree</h2><div id="tree"></div></section>
   <section id="binpane">
     <h2>Bin</h2>
-    <div id="bin"><img id="binimg" alt="the bin at this tick"><svg id="overlay"></svg></div>
+    <div id="bin"><img id="binimg" alt="the bin at this tick"><svg id="overlay"></svg>
+      <div id="regionbox" hidden></div></div>
     <div id="caption"></div>
     <div id="choose" hidden>
       <span id="question">waiting for the tree</span><br>
-      <span id="selected">click an object in the bin</span>
+      <span id="how">Click an object in the bin, or drag a rectangle over it (the
+        visible object with the largest overlap with the rectangle is chosen), then Grasp
+        or Push.</span><br>
+      <span id="selected">nothing selected</span>
       <button id="grasp" disabled>Grasp</button>
       <button id="push" disabled>Push</button>
       <button id="giveup">Give up</button>
@@ -207,6 +223,10 @@ main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; 
 #bin { position: relative; line-height: 0; background: #333; }
 #overlay { position: absolute; left: 0; top: 0; pointer-events: none; }
 #caption { margin-top: 4px; }
+#regionbox { position: absolute; pointer-events: none; border: 2px dashed #00e5ff;
+  background: rgba(0, 229, 255, 0.12); box-sizing: border-box; }
+#regionbox.refused { border-color: #ff3c3c; background: rgba(255, 60, 60, 0.15); }
+#how { color: #555; }
 #choose { margin-top: 6px; padding: 6px; border: 2px solid #d08a00; background: #fff8e6; }
 table { border-collapse: collapse; margin-bottom: 8px; }
 td, th { border: 1px solid #ddd; padding: 1px 6px; text-align: left; vertical-align: top;
@@ -222,12 +242,19 @@ _JS = r"""
 "use strict";
 (function () {
   const D = JSON.parse(document.getElementById("trace-data").textContent);
-  const TOKEN = (/token=([^&]+)/.exec(location.hash) || [])[1] || null;  // the live choice
+  // the live view's token: in the query where the server requires it on every request
+  // (then passed on to the page's own requests), else in the fragment (choices carry it)
+  const TOKEN_QUERY = /[?&]token=([^&#]+)/.exec(location.search);
+  const TOKEN = (TOKEN_QUERY || /token=([^&]+)/.exec(location.hash) || [])[1] || null;
   let N = D.ticks.length;
   const byId = {};
   D.tree.nodes.forEach(function (n) { byId[n.id] = n; });
   const els = {};
   let current = 1;
+  // the supervisor's selection (below): an object, or a region drawn on look regionLook
+  let selected = null, question = null, region = null, regionLook = null;
+  let dragFrom = null, dragged = false;
+  const regionBox = document.getElementById("regionbox");
 
   function el(tag, attrs, text) {
     const e = document.createElement(tag);
@@ -286,13 +313,18 @@ _JS = r"""
     }
     return labelCache[key];
   }
-  function labelAt(ev) {  // the label under the mouse (255: no object), -1 off the picture
+  function pixelAt(ev) {  // [u, v] in pixels of the shown look under the mouse, or null
     const t = D.ticks[current - 1];
-    if (!t || !t.look) return -1;
-    const look = D.looks[t.look], lab = labelsOf(t.look);
-    const r = img.getBoundingClientRect();
-    const u = Math.floor((ev.clientX - r.left) / r.width * look.width);
-    const v = Math.floor((ev.clientY - r.top) / r.height * look.height);
+    if (!t || !t.look) return null;
+    const look = D.looks[t.look], r = img.getBoundingClientRect();
+    return [Math.floor((ev.clientX - r.left) / r.width * look.width),
+            Math.floor((ev.clientY - r.top) / r.height * look.height)];
+  }
+  function labelAt(ev) {  // the label under the mouse (255: no object), -1 off the picture
+    const p = pixelAt(ev);
+    if (!p) return -1;
+    const key = D.ticks[current - 1].look, look = D.looks[key], lab = labelsOf(key);
+    const u = p[0], v = p[1];
     if (!lab || u < 0 || v < 0 || u >= look.width || v >= look.height) return -1;
     return lab[v * look.width + u];
   }
@@ -310,6 +342,35 @@ _JS = r"""
     if (text !== undefined) e.textContent = text;
     return e;
   }
+  const RED = "#ff3c3c";
+  function at(p) { return [(p[0] + 0.5) * D.scale, (p[1] + 0.5) * D.scale]; }
+  function segment(p, q, width, cls) {
+    const a = at(p), b = at(q);
+    overlay.appendChild(svg("line", {x1: a[0], y1: a[1], x2: b[0], y2: b[1], stroke: RED,
+      "stroke-width": width, "stroke-linecap": "round", "class": cls}));
+  }
+  function drawMarks(m) {  // as bt_search/watch/pictures.py draws an action
+    if (m.kind === "parallel_jaw") {
+      segment(m.jaws[0], m.jaws[1], 2, "jaws");
+      m.fingers.forEach(function (f) { segment(f[0], f[1], 3, "finger"); });
+    } else if (m.kind === "suction") {
+      const c = at(m.point);
+      overlay.appendChild(svg("circle", {cx: c[0], cy: c[1], r: 5 * D.scale, fill: "none",
+        stroke: RED, "stroke-width": 2, "class": "cup"}));
+      overlay.appendChild(svg("circle", {cx: c[0], cy: c[1], r: 2, fill: RED,
+        "class": "cup-centre"}));
+    } else if (m.kind === "push") {
+      segment(m.start, m.end, 2, "push");
+      const a = at(m.start), b = at(m.end);
+      const dx = b[0] - a[0], dy = b[1] - a[1], len = Math.hypot(dx, dy) || 1;
+      const k = 0.15 * len, ux = dx / len, uy = dy / len;  // the head: 0.15 of the length
+      const head = [[b[0] - k * (ux - uy * 0.5), b[1] - k * (uy + ux * 0.5)], b,
+                    [b[0] - k * (ux + uy * 0.5), b[1] - k * (uy - ux * 0.5)]];
+      overlay.appendChild(svg("polyline", {points: head.map(function (p) {
+        return p.join(","); }).join(" "), fill: "none", stroke: RED, "stroke-width": 2,
+        "class": "push-head"}));
+    }
+  }
   function drawBin(t) {
     while (overlay.firstChild) overlay.removeChild(overlay.firstChild);
     const cap = document.getElementById("caption");
@@ -323,11 +384,22 @@ _JS = r"""
     overlay.setAttribute("viewBox", "0 0 " + w + " " + h);
     let taken = 1;
     while (D.ticks[taken - 1].look !== t.look) taken++;
+    if (regionLook !== null && regionLook !== t.look) {  // a region drawn on another look
+      clearRegion();
+      selected = null;
+      document.getElementById("selected").textContent = "nothing selected";
+    }
     let text = "Look " + t.look + ", taken at tick " + taken +
       (taken < t.tick ? " (the latest look: what happened since is not in it)" : "") +
       ". Masks outlined with their ids; the target (amber) thick, its whole silhouette dotted.";
     const a = t.action || (t.outcome && t.outcome.action);
-    if (a) {
+    if (a && t.marks) {
+      drawMarks(t.marks);
+      text += " In red: the " + (t.action ? "planned " : "executed ") + a.primitive + " " +
+        {parallel_jaw: "(the jaws and their fingers)", suction: "(the cup)",
+         push: "(its path)"}[t.marks.kind] + " on object " + a.object + " (quality " +
+        fmt(a.quality) + ")" + (t.chooser ? ", chosen by " + t.chooser.name : "") + ".";
+    } else if (a) {  // a version 1 trace: no camera model, mark the object
       const c = look.centres && look.centres[String(a.object)];
       if (c) {
         const x = (c[0] + 0.5) * D.scale, y = (c[1] + 0.5) * D.scale;
@@ -466,7 +538,7 @@ _JS = r"""
     drawBin(t);
     drawBlackboard(t);
     drawPlot(t);
-    const want = "#tick=" + k + (TOKEN ? "&token=" + TOKEN : "");
+    const want = "#tick=" + k + (TOKEN && !TOKEN_QUERY ? "&token=" + TOKEN : "");
     if (location.hash !== want) {
       try { history.replaceState(null, "", want); } catch (e) { /* some file:// pages */ }
     }
@@ -514,8 +586,72 @@ _JS = r"""
     summary();
     if (N && grew) show(follow ? N : current);
   }
-  // -- the supervisor (trees/human.yaml): click an object, then Grasp or Push --
-  let selected = null, question = null;
+  // -- the supervisor (trees/human.yaml): click an object or draw a region, then Grasp
+  // or Push. A region [u0, v0, u1, v1] (pixels of the look, ends included) is sent as it
+  // is: the server chooses the visible mask with the largest overlap with it and refuses
+  // one that overlaps none; the page says beforehand which object its label image finds.
+  function clamped(p) {
+    const look = D.looks[D.ticks[current - 1].look];
+    return [Math.max(0, Math.min(look.width - 1, p[0])),
+            Math.max(0, Math.min(look.height - 1, p[1]))];
+  }
+  function showBox(a, b, refused) {
+    const look = D.looks[D.ticks[current - 1].look], r = img.getBoundingClientRect();
+    const sx = r.width / look.width, sy = r.height / look.height;
+    regionBox.style.left = Math.min(a[0], b[0]) * sx + "px";
+    regionBox.style.top = Math.min(a[1], b[1]) * sy + "px";
+    regionBox.style.width = (Math.abs(a[0] - b[0]) + 1) * sx + "px";
+    regionBox.style.height = (Math.abs(a[1] - b[1]) + 1) * sy + "px";
+    regionBox.classList.toggle("refused", !!refused);
+    regionBox.hidden = false;
+  }
+  function regionObject(reg) {  // the label with the most pixels in reg (ties: smaller id)
+    const key = D.ticks[current - 1].look, lab = labelsOf(key), w = D.looks[key].width;
+    if (!lab) return undefined;  // no label image: only the server can say
+    const count = {};
+    for (let v = reg[1]; v <= reg[3]; v++) {
+      for (let u = reg[0]; u <= reg[2]; u++) {
+        const id = lab[v * w + u];
+        if (id !== 255) count[id] = (count[id] || 0) + 1;
+      }
+    }
+    let best = null;
+    Object.keys(count).forEach(function (k) {
+      const id = parseInt(k, 10);
+      if (best === null || count[id] > count[best] || (count[id] === count[best] && id < best))
+        best = id;
+    });
+    return best;
+  }
+  function clearRegion() {
+    region = null; regionLook = null;
+    regionBox.hidden = true;
+    document.body.removeAttribute("data-region");
+  }
+  function pickRegion(a, b) {
+    const reg = [Math.min(a[0], b[0]), Math.min(a[1], b[1]),
+                 Math.max(a[0], b[0]), Math.max(a[1], b[1])];
+    const guess = regionObject(reg), text = document.getElementById("selected");
+    showBox(a, b, guess === null);
+    if (guess === null) {  // refused here; a direct POST of it is refused by the server
+      clearRegion();
+      regionBox.hidden = false;
+      selected = null;
+      document.body.removeAttribute("data-selected");
+      document.body.setAttribute("data-refused", reg.join(","));
+      text.textContent = "Region [" + reg.join(", ") + "] refused: it overlaps no " +
+        "object. Draw it over an object.";
+    } else {
+      region = reg; regionLook = D.ticks[current - 1].look;
+      selected = guess === undefined ? null : guess;
+      document.body.removeAttribute("data-refused");
+      document.body.setAttribute("data-region", reg.join(","));
+      document.body.setAttribute("data-selected", String(guess === undefined ? "" : guess));
+      text.textContent = "selected: region [" + reg.join(", ") + "]" + (guess === undefined ?
+        "" : ", object " + guess + " (the largest visible overlap)");
+    }
+    showQuestion(question);
+  }
   function objectAt(ev) {
     const id = labelAt(ev);
     return id < 0 || id === 255 ? null : id;
@@ -529,27 +665,56 @@ _JS = r"""
       (q.target_id !== null ? " (target " + q.target_id + ")" : "") +
       (q.rejected ? ". Not possible: " + q.rejected.why : "") :
       (D.result ? "The episode ended." : "Waiting for the tree.");
-    const ok = !!q && selected !== null;
+    const ok = !!q && (selected !== null || region !== null);
     document.getElementById("grasp").disabled = !ok;
     document.getElementById("push").disabled = !ok;
   }
   function choose(primitive) {
     const body = {object: primitive === "give_up" ? null : selected, primitive: primitive};
+    if (region !== null && primitive !== "give_up") { body.object = null; body.region = region; }
     if (TOKEN) body.token = TOKEN;
-    fetch(D.live.choose, {method: "POST", headers: {"Content-Type": "application/json"},
-                          body: JSON.stringify(body)})
+    fetch(D.live.choose + (TOKEN ? "?token=" + TOKEN : ""), {method: "POST",
+      headers: {"Content-Type": "application/json"}, body: JSON.stringify(body)})
       .then(function (res) {
-        document.getElementById("sent").textContent = res.ok ?
-          "sent: " + primitive + (body.object !== null ? " object " + body.object : "") :
-          "not taken (" + res.status + ")";
-        document.body.setAttribute("data-sent", String(res.status));
+        return res.json().catch(function () { return {}; }).then(function (j) {
+          const oid = j.object !== undefined ? j.object : body.object;
+          document.getElementById("sent").textContent = res.ok ?
+            "sent: " + primitive + (oid !== null ? " object " + oid : "") +
+            (body.region ? " (the largest overlap with the region)" : "") :
+            "not taken (" + res.status + (j.error ? ": " + j.error : "") + ")";
+          document.body.setAttribute("data-sent", String(res.status));
+        });
       });
   }
   if (D.live && D.live.choose) {
     document.getElementById("choose").hidden = false;
+    img.draggable = false;
+    img.addEventListener("mousedown", function (ev) {
+      const p = pixelAt(ev);
+      if (ev.button !== 0 || !p) return;
+      ev.preventDefault();  // no native image drag
+      dragFrom = {x: ev.clientX, y: ev.clientY, p: clamped(p)};
+      dragged = false;
+    });
+    document.addEventListener("mousemove", function (ev) {
+      if (!dragFrom) return;
+      if (!dragged && Math.abs(ev.clientX - dragFrom.x) + Math.abs(ev.clientY - dragFrom.y) < 6)
+        return;  // not yet a drag: a click may still wobble a little
+      dragged = true;
+      showBox(dragFrom.p, clamped(pixelAt(ev)), false);
+    });
+    document.addEventListener("mouseup", function (ev) {
+      if (!dragFrom) return;
+      const from = dragFrom.p;
+      dragFrom = null;
+      if (dragged) pickRegion(from, clamped(pixelAt(ev)));
+    });
     img.addEventListener("click", function (ev) {
+      if (dragged) { dragged = false; return; }  // the end of a drag, not a click
       const id = objectAt(ev);
       if (id === null) return;
+      clearRegion();
+      document.body.removeAttribute("data-refused");
       selected = id;
       document.getElementById("selected").textContent = "selected: object " + id;
       document.body.setAttribute("data-selected", String(id));
@@ -564,7 +729,7 @@ _JS = r"""
   if (D.live) {
     let misses = 0;
     const poll = function () {
-      fetch(D.live.url + "?since=" + N, {cache: "no-store"})
+      fetch(D.live.url + "?since=" + N + (TOKEN ? "&token=" + TOKEN : ""), {cache: "no-store"})
         .then(function (res) { return res.json(); })
         .then(function (u) {
           misses = 0;

@@ -28,7 +28,8 @@ import py_trees
 from primitives.determinism import environment
 
 FORMAT = "bt_search-trace"
-VERSION = 1
+VERSION = 2  # 2: each observation carries its camera model (K, T_world_camera)
+READABLE = (1, 2)  # the versions load_trace reads
 TRACE_FILE = "trace.jsonl"
 NOT_TICKED = "not ticked"
 NO_LABEL = 255  # label PNG value of pixels that show no object
@@ -301,7 +302,11 @@ class TraceWriter:
             return {**self._obs_files, "new": False}
         self._n_obs += 1
         stem = f"images/obs_{self._n_obs:03d}"
-        files = {"index": self._n_obs}
+        files: dict[str, Any] = {"index": self._n_obs}
+        files["camera"] = {
+            "K": np.round(np.asarray(obs.K, float), 9).tolist(),
+            "T_world_camera": np.round(np.asarray(obs.T_world_camera, float), 12).tolist(),
+        }
         cv2.imwrite(str(self.out / f"{stem}_colour.png"), cv2.cvtColor(obs.rgb, cv2.COLOR_RGB2BGR))
         depth = np.nan_to_num(np.asarray(obs.depth, float) * 1000.0, nan=0.0, posinf=0.0)
         cv2.imwrite(str(self.out / f"{stem}_depth.png"), np.clip(depth, 0, 65535).astype(np.uint16))
@@ -382,6 +387,14 @@ class Trace:
     def nodes(self) -> list[dict]:
         return self.header["tree"]["nodes"]
 
+    def camera(self, tick: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(K, T_world_camera)`` of tick ``tick``'s look (1-based), or None if that tick
+        has no look or the trace is version 1 (which has no camera model)."""
+        cam = (self.ticks[tick - 1].get("observation") or {}).get("camera")
+        if cam is None:
+            return None
+        return np.asarray(cam["K"], float), np.asarray(cam["T_world_camera"], float)
+
     def image(self, tick: int, which: str) -> np.ndarray | None:
         """Image ``which`` (colour RGB, depth in metres, labels, target_amodal) of tick
         ``tick`` (1-based), or None if that tick has none."""
@@ -405,8 +418,9 @@ def load_trace(path: str | Path) -> Trace:
     lines = [json.loads(s) for s in file.read_text().splitlines() if s.strip()]
     if not lines or lines[0].get("kind") != "header" or lines[0].get("format") != FORMAT:
         raise ValueError(f"{file}: not a {FORMAT} file")
-    if lines[0].get("version") != VERSION:
-        raise ValueError(f"{file}: trace version {lines[0].get('version')}, expected {VERSION}")
+    if lines[0].get("version") not in READABLE:
+        v, ok = lines[0].get("version"), " or ".join(map(str, READABLE))
+        raise ValueError(f"{file}: trace version {v}, expected {ok}")
     ticks = [r for r in lines[1:] if r.get("kind") == "tick"]
     end = [r for r in lines[1:] if r.get("kind") == "end"]
     return Trace(file.parent, lines[0], ticks, end[-1]["result"] if end else None)
