@@ -19,7 +19,9 @@ class ActionResult:
     grasp), ``collision`` (the tool could not reach its pose), ``dropped`` (grasped, lost
     on the way out). ``removed``: ids of every object that left the bin during the action
     (the lifted one included). ``duration_s``: simulated or robot time of the action.
-    ``message``: why, in words a person can read in a trace.
+    ``message``: why, in words a person can read in a trace. ``touched``: the id of the
+    object the action physically acted on, where the backend knows it (a simulation; with
+    image-only perception an action names a mask, not an object).
     """
 
     action: Action
@@ -28,15 +30,20 @@ class ActionResult:
     lifted: int | None = None
     duration_s: float = 0.0
     message: str = ""
+    touched: int | None = None
 
 
 @dataclass(frozen=True)
 class BackendStatus:
-    """What the world says about the search: None where it cannot know (a real robot)."""
+    """What the world says about the search: None where it cannot know (a real robot).
+
+    ``target_id`` the true target's object id (a simulation knows it; the tree may not).
+    """
 
     target_extracted: bool
     target_in_bin: bool | None
     objects_in_bin: int | None
+    target_id: int | None = None
 
 
 @runtime_checkable

@@ -119,12 +119,25 @@ class GroundTruth:
 
 
 @dataclass(frozen=True)
+class TargetView:
+    """One reference image of the target object alone (the paper's target specification).
+
+    ``rgb`` (h,w,3) uint8 colour image; ``mask`` (h,w) bool, the target's pixels in it.
+    """
+
+    rgb: np.ndarray = field(repr=False, compare=False)
+    mask: np.ndarray = field(repr=False, compare=False)
+
+
+@dataclass(frozen=True)
 class Observation:
     """One look at the bin from the overhead camera.
 
-    rgb (H,W,3) uint8; depth (H,W) float32 metres along the optical axis; K (3,3)
-    intrinsics in pixels; T_world_camera (4,4) camera pose (OpenCV convention: x right,
-    y down, z forward). ``bin`` is the known workspace. ``ground_truth`` only in sim.
+    rgb (H,W,3) uint8; depth (H,W) float32 metres along the optical axis, 0 where the
+    sensor returned nothing; K (3,3) intrinsics in pixels; T_world_camera (4,4) camera
+    pose (OpenCV convention: x right, y down, z forward). ``bin`` is the known workspace.
+    ``ground_truth`` only in sim (and not with image-only perception); ``target_views``
+    the k reference images of the target the recognizer compares masks with.
     """
 
     rgb: np.ndarray = field(repr=False)
@@ -133,6 +146,7 @@ class Observation:
     T_world_camera: np.ndarray = field(repr=False)
     bin: BinGeometry = BinGeometry()
     ground_truth: GroundTruth | None = field(default=None, repr=False)
+    target_views: tuple[TargetView, ...] = field(default=(), repr=False)
 
 
 @dataclass(frozen=True)

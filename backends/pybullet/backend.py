@@ -9,12 +9,15 @@ once.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import time
 from collections.abc import Sequence
 from functools import partial
+from typing import Literal
 
 import numpy as np
+import pybullet as p
 
 from backends.base import ActionResult, BackendStatus
 from backends.pybullet import rollouts
@@ -29,6 +32,8 @@ from backends.pybullet.heaps import (
 )
 from backends.pybullet.objects import ObjectSet, SplitQuery
 from backends.pybullet.rollouts import RolloutConfig
+from backends.pybullet.sensor import SensorNoise
+from backends.pybullet.views import render_target_views
 from backends.pybullet.world import PhysicsConfig, World
 from primitives.types import (
     Action,
@@ -42,6 +47,10 @@ from primitives.types import (
 DEFAULT_BIN = BinGeometry()
 NOISE_STREAM = 0x5EED
 """Mixed into the reset seed so execution noise is independent of heap generation draws."""
+SENSOR_STREAM = 0x5E45
+"""Mixed into the reset seed for the sensor noise and the target's reference views."""
+PERCEPTIONS = ("ground_truth", "image")
+Perception = Literal["ground_truth", "image"]
 
 
 class PybulletBackend:
@@ -51,6 +60,12 @@ class PybulletBackend:
     ``width`` x ``height`` the image size (pixels); ``split`` which models heaps are drawn
     from ("train", "test" or "all"). ``timers`` accumulates wall seconds spent in
     ``"physics"`` (building, stepping and querying the world) and ``"rendering"``.
+
+    ``perception``: ``ground_truth`` (the paper's simulation: exact images, and every
+    object's mask and pose in the observation) or ``image`` (what a robot gets: images
+    through the sensor model ``sensor``, ``target_views`` reference images of the target,
+    and no ground truth; the backend still knows the truth for :meth:`status` and the
+    metrics, and :meth:`observe_with_truth` gives both, for making training data).
     """
 
     name = "pybullet"
@@ -66,7 +81,17 @@ class PybulletBackend:
         physics: PhysicsConfig | None = None,
         heap_config: HeapConfig | None = None,
         rollout_config: RolloutConfig | None = None,
+        perception: Perception = "ground_truth",
+        sensor: SensorNoise | None = None,
+        target_views: int = 5,
     ) -> None:
+        if perception not in PERCEPTIONS:
+            raise ValueError(f"unknown perception {perception!r} (known: {', '.join(PERCEPTIONS)})")
+        self.perception: Perception = perception
+        self.sensor = sensor if sensor is not None else SensorNoise()
+        self.n_target_views = int(target_views)
+        self._sensor_rng = np.random.default_rng(0)
+        self._views: tuple = ()
         self.object_set = object_set if object_set is not None else ObjectSet.default()
         self.object_set.keys(split)  # validates the split name
         self.bin = bin
@@ -183,6 +208,8 @@ class PybulletBackend:
         self.heap = heap
         s = heap.seed if seed is None else seed
         self._rng = np.random.default_rng([int(s), NOISE_STREAM])
+        self._sensor_rng = np.random.default_rng([int(s), SENSOR_STREAM])
+        self._views = ()
         self._pending = None
         self._target_extracted = False
 
@@ -192,7 +219,39 @@ class PybulletBackend:
         return self.heap
 
     def observe(self) -> Observation:
-        """RGB-D image of the bin with ground truth for every object still in it."""
+        """RGB-D image of the bin: with ground truth for every object still in it, or (with
+        ``perception="image"``) through the sensor model, with the target's reference views
+        and no ground truth."""
+        if self.perception == "ground_truth":
+            return self._observe()
+        return dataclasses.replace(self.observe_with_truth(), ground_truth=None)
+
+    def observe_with_truth(self, noisy: bool = True) -> Observation:
+        """The observation through the sensor model (``noisy``) and its ground truth, with
+        the target's reference views: what training data is made of."""
+        obs = self._observe()
+        if noisy:
+            t0 = time.perf_counter()
+            rgb, depth = self.sensor.apply(obs.rgb, obs.depth, obs.K, self._sensor_rng)
+            self.timers["rendering"] += time.perf_counter() - t0
+            obs = dataclasses.replace(obs, rgb=rgb, depth=depth)
+        return dataclasses.replace(obs, target_views=self.target_views())
+
+    def target_views(self) -> tuple:
+        """``target_views`` reference images of the heap's target alone (made once a reset,
+        from the reset seed; see :mod:`backends.pybullet.views`)."""
+        heap = self._require_heap()
+        if not self._views and self.n_target_views > 0:
+            t0 = time.perf_counter()
+            rng = np.random.default_rng([int(heap.seed), SENSOR_STREAM, 1])
+            model = self.object_set.model(heap.models[heap.target])
+            self._views = render_target_views(
+                model, self.n_target_views, rng, self.bin, self.camera, self.sensor
+            )
+            self.timers["rendering"] += time.perf_counter() - t0
+        return self._views
+
+    def _observe(self) -> Observation:
         heap = self._require_heap()
         t0 = time.perf_counter()
         r0 = self.timers["rendering"]
@@ -239,7 +298,15 @@ class PybulletBackend:
         """Execute ``action`` to completion (this backend never leaves one running)."""
         heap = self._require_heap()
         t0 = time.perf_counter()
-        result = rollouts.execute(self.world, action, self._rng, self.rollout_config)
+        touched = action.object_id if self.perception == "ground_truth" else self.touched(action)
+        if touched is None:
+            result = ActionResult(
+                action, "nothing", message=f"no object under the {action.primitive}"
+            )
+        else:
+            real = dataclasses.replace(action, object_id=touched)
+            result = rollouts.execute(self.world, real, self._rng, self.rollout_config)
+            result = dataclasses.replace(result, action=action, touched=touched)
         self.timers["physics"] += time.perf_counter() - t0
         if result.lifted is not None and result.lifted == heap.target:
             self._target_extracted = True
@@ -256,7 +323,35 @@ class PybulletBackend:
             target_extracted=self._target_extracted,
             target_in_bin=heap.target in self.world.bodies,
             objects_in_bin=len(self.world.bodies),
+            target_id=heap.target,
         )
+
+    def touched(self, action: Action) -> int | None:
+        """The object an action physically acts on (an action from image-only perception
+        names a mask, not an object): the first object a ray meets along the suction
+        approach, down the jaw centre's approach (else across the jaws' closing line), or
+        down the push line. None if there is none."""
+        w = self.world
+        if action.primitive == "push":
+            s, e = np.asarray(action.start), np.asarray(action.end)
+            pts = s + np.linspace(0.0, 1.0, 16)[:, None] * (e - s)
+            starts = pts + [0.0, 0.0, 0.3]
+            ends = pts - [0.0, 0.0, 0.05]
+        elif action.primitive == "suction":
+            pt, app = np.asarray(action.point), np.asarray(action.approach)
+            starts, ends = [pt - 0.05 * app], [pt + 0.03 * app]
+        else:
+            c, app = np.asarray(action.center), np.asarray(action.approach)
+            half = np.asarray(action.axis) * action.width / 2
+            starts, ends = [c - 0.1 * app, c + half, c - half], [c + 0.03 * app, c - half, c + half]
+        hits = p.rayTestBatch(
+            np.asarray(starts).tolist(), np.asarray(ends).tolist(), physicsClientId=w.client
+        )
+        for h in hits:
+            oid = w.object_id_of_body(h[0]) if h[0] >= 0 else None
+            if oid is not None:
+                return oid
+        return None
 
     def close(self) -> None:
         """Disconnect from pybullet (idempotent)."""

@@ -14,7 +14,7 @@ import os
 import sys
 from pathlib import Path
 
-from bt_search.cli.common import int_arg, seed_arg
+from bt_search.cli.common import add_backend_options, backend_options, int_arg, seed_arg
 from bt_search.errors import DatasetError, UsageError
 
 
@@ -59,6 +59,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             args.seed,
             progress=True,
             ray_address=args.ray,
+            backend_options=backend_options(args),
         )
     except DatasetError as e:
         raise UsageError(str(e)) from None
@@ -120,7 +121,14 @@ def trace_first(args: argparse.Namespace, out: Path, records: list[dict]) -> Non
             heap, size, seed = None, item["size"], item["seed"]
         ref = {"heap_file": item["heap_file"], "index": item["index"]}
         result, _ = run_one(
-            item["tree_file"], size, seed, args.set or [], trace=trace, heap=heap, heap_ref=ref
+            item["tree_file"],
+            size,
+            seed,
+            args.set or [],
+            trace=trace,
+            heap=heap,
+            heap_ref=ref,
+            backend_options=backend_options(args),
         )
         bench = by_key.get(item_key(item))
         rerun = {k: v for k, v in result.to_json().items() if k != "timing"}
@@ -199,6 +207,7 @@ def add_bench_commands(sub: argparse._SubParsersAction) -> None:
         " 'auto' or HOST:PORT joins a running cluster",
     )
     b.add_argument("--set", action="append", metavar="K=V", help="override a param")
+    add_backend_options(b)
     b.add_argument("--out", metavar="DIR", help="results and report go here")
     b.add_argument(
         "--trace-first",

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from bt_search.cli import common
 from bt_search.cli.common import EXIT_USAGE, heap_size_arg, int_arg, make_backend, seed_arg
 from bt_search.errors import DatasetError, UsageError
 from bt_search.study.datasets import (
@@ -71,7 +72,7 @@ def _fractions(heaps: list[Any]) -> list[float]:
 
 def cmd_heaps_generate(args: argparse.Namespace) -> int:
     """Generate ``--count`` heaps and save them to ``--out``."""
-    backend = make_backend(args.backend, args.size)
+    backend = make_backend(args.backend, args.size, **common.backend_options(args))
     t0 = time.perf_counter()
     try:
         heaps = generate_heaps(
@@ -199,6 +200,7 @@ def add_heaps_commands(sub: Any) -> None:
     g.add_argument("--seed", type=seed_arg, default=0, metavar="S", help="dataset seed")
     g.add_argument("--out", required=True, metavar="FILE", help="JSON Lines file (.gz: compressed)")
     g.add_argument("--backend", default="pybullet")
+    common.add_backend_options(g, perception=False)
     g.add_argument(
         "--workers",
         type=int_arg("workers", minimum=1),

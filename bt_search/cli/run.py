@@ -8,7 +8,15 @@ import sys
 import time
 from pathlib import Path
 
-from bt_search.cli.common import TREES_DIR, heap_size_arg, int_arg, make_backend, seed_arg
+from bt_search.cli.common import (
+    TREES_DIR,
+    add_backend_options,
+    backend_options,
+    heap_size_arg,
+    int_arg,
+    make_backend,
+    seed_arg,
+)
 from bt_search.errors import UsageError
 from primitives.cache import cache_dir
 from primitives.determinism import environment
@@ -30,6 +38,7 @@ def run_one(
     hold: float = 0.0,
     supervisor: str | None = None,
     host: str = "127.0.0.1",
+    backend_options: dict | None = None,
 ):
     """Load, generate the heap (or take ``heap``), run; returns (result, final tree text).
 
@@ -39,7 +48,8 @@ def run_one(
     from the trace (a temporary folder without ``trace``) and keeps serving ``hold``
     seconds after the episode; ``"text"`` redraws the tree in the terminal every tick.
     ``supervisor`` (``human_select``): ``page`` (the live page's choice panel, served on
-    ``host``), ``terminal`` (stdin) or ``script:RULE``.
+    ``host``), ``terminal`` (stdin) or ``script:RULE``. ``backend_options``: keyword
+    arguments of the backend (``perception``, ``split``).
     """
     if supervisor == "page" and watch != "page":
         watch = "page"
@@ -49,7 +59,7 @@ def run_one(
         with tempfile.TemporaryDirectory(prefix="bt_search-live-") as tmp:
             return run_one(
                 file, heap_size, seed, overrides, backend_name, out, capture_tree,
-                Path(tmp), heap, heap_ref, watch, port, hold, supervisor, host,
+                Path(tmp), heap, heap_ref, watch, port, hold, supervisor, host, backend_options,
             )  # fmt: skip
     import py_trees
 
@@ -67,7 +77,7 @@ def run_one(
     if supervisor is None and watch == "page":
         asks = any(getattr(b, "leaf_name", None) == "human_select" for b in tree.root.iterate())
         supervisor = "page" if asks else None  # the page's choice panel, for human_select
-    backend = make_backend(backend_name, heap_size)
+    backend = make_backend(backend_name, heap_size, **(backend_options or {}))
     writer = None
     server = None
     text_watch = TextWatch() if watch == "text" else None
@@ -243,6 +253,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         hold=args.watch_hold,
         supervisor=args.supervisor,
         host=args.host,
+        backend_options=backend_options(args),
     )
     if args.json:
         print(json.dumps({**result.to_json(), "environment": environment()}))
@@ -261,7 +272,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"Largest-First + Pushing ({shown}) on a {args.heap_size}-object heap, seed {args.seed}\n"
     )
     result, final_tree = run_one(
-        tree_file, args.heap_size, args.seed, [], "pybullet", out, capture_tree=True
+        tree_file,
+        args.heap_size,
+        args.seed,
+        [],
+        "pybullet",
+        out,
+        capture_tree=True,
+        backend_options=backend_options(args),
     )
     print("The tree after its last tick:")
     print(final_tree)
@@ -291,6 +309,7 @@ def add_run_commands(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--set", action="append", metavar="K=V", help="override a param")
     run.add_argument("--json", action="store_true", help="print the result as one JSON object")
     run.add_argument("--backend", default="pybullet")
+    add_backend_options(run)
     run.add_argument("--trace", metavar="DIR", help="write the episode's trace here")
     run.add_argument("--heaps", metavar="FILE", help="run a heap of this dataset (with --index)")
     run.add_argument(
@@ -330,4 +349,5 @@ def add_run_commands(sub: argparse._SubParsersAction) -> None:
 
     d = sub.add_parser("demo", help="Largest-First + Pushing on a 15-object heap, with pictures")
     episode_args(d, "runs/demo")
+    add_backend_options(d)
     d.set_defaults(func=cmd_demo)

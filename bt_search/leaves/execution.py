@@ -37,15 +37,23 @@ class Execute(Leaf, leaf_name="execute"):
             if target is not None:
                 best, _ = self.services["planner"].best_grasp(obs, target)
                 v_t = best.quality if best is not None else 0.0
-            gt_target = obs.ground_truth.target_id if obs.ground_truth is not None else target
-            self._pending = (action, v_t, action.object_id == gt_target)
+            self._pending = (action, v_t, target)
             self.backend.start(action)
         result = self.backend.poll()
         if result is None:
             self.feedback_message = f"{self._pending[0].primitive} running"
             return Status.RUNNING
-        action, v_t, on_target = self._pending
+        action, v_t, target = self._pending
         self._pending = None
+        status = self.backend.status()
+        # on the target: by the world's truth where the backend knows it (a simulation),
+        # else by the tree's recognition
+        touched = getattr(result, "touched", None)
+        true_target = getattr(status, "target_id", None)
+        if touched is not None and true_target is not None:
+            on_target = touched == true_target
+        else:
+            on_target = action.object_id == target
         episode.steps.append(
             StepRecord(
                 primitive=action.primitive,
@@ -60,7 +68,6 @@ class Execute(Leaf, leaf_name="execute"):
             )
         )
         episode.push_streak = episode.push_streak + 1 if action.primitive == "push" else 0
-        status = self.backend.status()
         episode.target_extracted = bool(status.target_extracted)
         episode.target_lost = status.target_in_bin is False and not status.target_extracted
         self.bb.result = result

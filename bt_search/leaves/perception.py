@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import py_trees
 
-from bt_search.errors import SearchError
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
+from bt_search.run.perception import RECOGNIZE_METHODS, SEGMENT_METHODS
 from primitives.types import ObjectMask
 
 Status = py_trees.common.Status
-
-SEGMENT_METHODS = ("auto", "ground_truth")
-RECOGNIZE_METHODS = ("auto", "ground_truth")
 
 
 class Observe(Leaf, leaf_name="observe"):
@@ -38,22 +35,26 @@ class Observe(Leaf, leaf_name="observe"):
         return Status.SUCCESS
 
 
-def _resolve(method: str, obs, what: str) -> str:
-    if method == "auto":
-        if obs.ground_truth is not None:
-            return "ground_truth"
-        raise SearchError(
-            f"{what} method 'auto' on a backend without ground truth needs the learned "
-            "perception pipeline, which is not part of this build"
-        )
-    return method
+class _Perceiving(Leaf):
+    """A leaf that uses the perception service (made here if setup passed none)."""
+
+    @property
+    def perception(self):
+        service = self.services.get("perception")
+        if service is None:
+            from bt_search.run.perception import Perception
+
+            service = self.services["perception"] = Perception()
+        return service
 
 
-class Segment(Leaf, leaf_name="segment"):
+class Segment(_Perceiving, leaf_name="segment"):
     """Split the image into object masks, one per visible object.
 
     ``ground_truth`` uses the simulator's modal masks (the paper's simulation skips
-    perception); ``auto`` picks ground truth where the backend has it.
+    perception); ``learned`` the depth segmenter trained here (``models/segmenter.pt``);
+    ``classical`` the depth-discontinuity and connected-region baseline; ``auto`` picks
+    ground truth where the backend has it, else ``learned``.
     SUCCESS: ``masks`` holds the visible objects (possibly none).
     """
 
@@ -72,20 +73,21 @@ class Segment(Leaf, leaf_name="segment"):
 
     def update(self) -> Status:
         obs = self.bb.observation
-        _resolve(self.args["method"], obs, "segment")
         with self.bb.episode.timed("perception"):
-            masks = tuple(
-                m
-                for m in (ObjectMask.from_mask(o.id, o.modal) for o in obs.ground_truth.objects)
-                if m.area >= self.args["min_area"]
-            )
+            masks = self.perception.segment(obs, self.args["method"], self.args["min_area"])
+        planner = self.services.get("planner")
+        if planner is not None:  # the image grasp planner plans on these masks
+            planner.observe_masks(obs, masks)
         self.bb.masks = masks
         self.feedback_message = f"{len(masks)} visible objects"
         return Status.SUCCESS
 
 
-class RecognizeTarget(Leaf, leaf_name="recognize_target"):
+class RecognizeTarget(_Perceiving, leaf_name="recognize_target"):
     """Score every mask against the target and mark the best one if it clears ``threshold``.
+
+    ``siamese`` compares each mask's colour crop with the target's reference images
+    (``models/recognizer.pt``); ``auto`` uses ground truth where the backend has it.
 
     SUCCESS always (a search goes on when the target is hidden): ``target_id`` is the id
     of the recognised mask or None, and each mask carries its score.
@@ -95,16 +97,16 @@ class RecognizeTarget(Leaf, leaf_name="recognize_target"):
         Arg("method", str, "auto", "how masks are scored", choices=RECOGNIZE_METHODS),
         Arg("threshold", float, 0.9, "t_r: the least score that counts as the target", minimum=0.0),
     )
-    READS = ("observation", "masks")
+    READS = ("episode", "observation", "masks")
     WRITES = ("masks", "target_id")
 
     def update(self) -> Status:
         obs = self.bb.observation
-        _resolve(self.args["method"], obs, "recognize_target")
-        target = obs.ground_truth.target_id
+        with self.bb.episode.timed("perception"):
+            scores = self.perception.scores(obs, self.bb.masks, self.args["method"])
         masks = tuple(
-            ObjectMask(m.id, m.mask, m.area, m.centroid, 1.0 if m.id == target else 0.0)
-            for m in self.bb.masks
+            ObjectMask(m.id, m.mask, m.area, m.centroid, float(s))
+            for m, s in zip(self.bb.masks, scores, strict=True)
         )
         best = max(masks, key=lambda m: m.score, default=None)
         found = best is not None and best.score >= self.args["threshold"]

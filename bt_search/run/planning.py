@@ -63,6 +63,7 @@ class GraspPlanner:
         self._heightmap: Heightmap | None = None
         self._points: np.ndarray | None = None  # (H,W,3) world points of the depth image
         self._grasps: dict[tuple[int, str, str], tuple[Action | None, str]] = {}
+        self._masks: dict[int, ObjectMask] = {}
 
     # -- per-observation memo -------------------------------------------------------
     def _for(self, obs: Observation) -> None:
@@ -71,6 +72,17 @@ class GraspPlanner:
             self._heightmap = None
             self._points = None
             self._grasps = {}
+            self._masks = {}
+
+    def observe_masks(self, obs: Observation, masks: tuple[ObjectMask, ...]) -> None:
+        """The segmentation of ``obs``: the image planner plans on these masks by id."""
+        self._for(obs)
+        self._masks = {m.id: m for m in masks}
+
+    def mask(self, obs: Observation, object_id: int) -> ObjectMask:
+        """The mask of ``object_id`` in ``obs`` (KeyError if it was not segmented)."""
+        self._for(obs)
+        return self._masks[object_id]
 
     def _world_points(self, obs: Observation) -> np.ndarray:
         """(H,W,3) world points of the depth image, deprojected once per observation (the

@@ -148,8 +148,9 @@ def work_units(items: Sequence[dict]) -> list[list[dict]]:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(overrides: list[str]) -> None:
-    """Per process: one backend, one grasp planner, trees and datasets loaded on first use."""
+def _init_worker(overrides: list[str], backend_options: dict | None = None) -> None:
+    """Per process: one backend (made with ``backend_options``), one grasp planner, trees
+    and datasets loaded on first use."""
     import logging
     import warnings
 
@@ -161,7 +162,8 @@ def _init_worker(overrides: list[str]) -> None:
     logging.disable(logging.WARNING)
     ident = mp.current_process()._identity
     _WORKER.update(
-        backend=get_backend(BACKEND),
+        backend=get_backend(BACKEND, **(backend_options or {})),
+        backend_options=dict(backend_options or {}),
         planner=GraspPlanner(cache_dir=cache_dir()),
         overrides=list(overrides),
         trees={},
@@ -219,6 +221,8 @@ def run_unit(items: list[dict]) -> list[dict]:
                     planner=_WORKER["planner"],
                 )
                 record = {**result.to_json(), **keys}
+                if _WORKER["backend_options"]:
+                    record["backend_options"] = _WORKER["backend_options"]
         except Exception as e:  # noqa: BLE001 - recorded, reported at the end
             record = {
                 **keys,
@@ -239,12 +243,16 @@ def run_unit(items: list[dict]) -> list[dict]:
     return records
 
 
-def _ray_task(unit: list[dict], overrides: list[str], run: str) -> list[dict]:
+def _ray_task(
+    unit: list[dict], overrides: list[str], run: str, backend_options: dict | None = None
+) -> list[dict]:
     """One unit in a Ray worker process. Ray reuses its worker processes, also for the
     next bench of the same driver (other overrides, rewritten files): the trees and
     datasets a process has loaded serve only the bench ``run`` they were loaded for."""
-    if not _WORKER:
-        _init_worker([])
+    if not _WORKER or _WORKER["backend_options"] != dict(backend_options or {}):
+        if _WORKER:
+            _WORKER["backend"].close()
+        _init_worker([], backend_options)
     if _WORKER.get("run") != run:
         _WORKER.update(run=run, overrides=list(overrides), trees={}, datasets={})
     return run_unit(unit)
@@ -258,7 +266,9 @@ def _lost(unit: list[dict], why: str) -> Iterator[dict]:
         yield {**result_keys(item), "error": why}
 
 
-def _pool_results(units: list[list[dict]], workers: int, overrides: list[str]) -> Iterator[dict]:
+def _pool_results(
+    units: list[list[dict]], workers: int, overrides: list[str], backend_options: dict
+) -> Iterator[dict]:
     ctx = mp.get_context("spawn")  # children read os.environ at start (forkserver may not)
     with (
         one_thread_env(),
@@ -266,7 +276,7 @@ def _pool_results(units: list[list[dict]], workers: int, overrides: list[str]) -
             max_workers=min(workers, len(units)),
             mp_context=ctx,
             initializer=_init_worker,
-            initargs=(overrides,),
+            initargs=(overrides, backend_options),
         ) as pool,
     ):
         pending = {pool.submit(run_unit, unit): unit for unit in units}
@@ -304,7 +314,11 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def _ray_results(
-    units: list[list[dict]], address: str, workers: int, overrides: list[str]
+    units: list[list[dict]],
+    address: str,
+    workers: int,
+    overrides: list[str],
+    backend_options: dict,
 ) -> Iterator[dict]:
     """Run the units as Ray tasks, one CPU each. ``address`` ``local`` starts a private
     Ray instance on this machine with ``workers`` CPUs (shut down at the end); ``auto``
@@ -336,7 +350,7 @@ def _ray_results(
     try:
         task = ray.remote(num_cpus=1)(_ray_task)
         run = f"{os.getpid()}:{time.time_ns()}"
-        pending = {task.remote(unit, overrides, run): unit for unit in units}
+        pending = {task.remote(unit, overrides, run, backend_options): unit for unit in units}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             unit = pending.pop(done[0])
@@ -358,6 +372,7 @@ def run_bench(
     seed: int = 0,
     progress: bool = True,
     ray_address: str | None = None,
+    backend_options: dict | None = None,
 ) -> Path:
     """Run every tree on every heap into ``out_dir`` (results, report); returns ``out_dir``.
 
@@ -367,6 +382,9 @@ def run_bench(
     and their error lines replaced. Every tree is loaded here first, so a broken tree is a
     TreeError before any work starts. Episodes that raise are error lines, not exceptions:
     the caller reads them from the results (``bt-search bench`` then exits with status 1).
+    ``backend_options``: keyword arguments of every worker's backend (``perception``,
+    ``split``); they are written into each record, and a results file made with other
+    options is refused.
     """
     from tqdm import tqdm
 
@@ -396,6 +414,13 @@ def run_bench(
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / RESULTS
     finished = read_results(results_path, repair=True)
+    backend_options = dict(backend_options or {})
+    for r in finished:
+        if "error" not in r and r.get("backend_options", {}) != backend_options:
+            raise UsageError(
+                f"{results_path} holds results made with backend options "
+                f"{r.get('backend_options', {})}, not {backend_options}: use another --out"
+            )
     done = {item_key(r) for r in finished if "error" not in r}
     items = work_items([str(t) for t in trees], sources)
     todo = [it for it in items if item_key(it) not in done]
@@ -409,9 +434,9 @@ def run_bench(
     if todo:
         units = work_units(todo)
         stream = (
-            _ray_results(units, ray_address, workers, overrides)
+            _ray_results(units, ray_address, workers, overrides, backend_options)
             if ray_address
-            else _pool_results(units, workers, overrides)
+            else _pool_results(units, workers, overrides, backend_options)
         )
         bar = tqdm(
             total=len(items),

@@ -76,10 +76,10 @@ def heap_seed(dataset_seed: int, index: int) -> int:
 _GEN: dict[str, Any] = {}
 
 
-def _gen_init(backend_name: str) -> None:
+def _gen_init(backend_name: str, options: dict) -> None:
     from backends import get_backend
 
-    _GEN["backend"] = get_backend(backend_name)
+    _GEN["backend"] = get_backend(backend_name, **options)
 
 
 def _gen_one(job: tuple[int, int]) -> Heap:
@@ -99,8 +99,8 @@ def generate_heaps(
 
     ``backend`` is anything with ``generate_heap(n, seed)`` (it is left reset to the last
     heap). With ``workers`` > 1 the heaps are made in that many processes, each with its
-    own backend of the same ``name`` (the heaps are the same: each depends only on its
-    seed). ``progress`` shows a tqdm bar on stderr. Raises ValueError for a bad size.
+    own backend of the same ``name`` and ``split`` (the heaps are the same: each depends
+    only on its seed). ``progress`` shows a tqdm bar on stderr. Raises ValueError for a bad size.
     """
     from tqdm import tqdm
 
@@ -123,7 +123,7 @@ def generate_heaps(
             max_workers=min(workers, count - 1),
             mp_context=mp.get_context("spawn"),
             initializer=_gen_init,
-            initargs=(name,),
+            initargs=(name, {"split": backend.split} if hasattr(backend, "split") else {}),
         ) as pool,
     ):
         bar["initial"] = 1

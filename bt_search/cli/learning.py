@@ -1,0 +1,103 @@
+"""``bt-search data``, ``train`` and ``eval``: the learned models' data, training, evaluation.
+
+bt-search data {segmentation,recognition,grasps} --count N --seed S --out DIR [--split SPLIT]
+bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR --out FILE
+                [--epochs E] [--device cpu|cuda] [--seed S]
+bt-search eval {segmenter,recognizer,gqcnn-pj,gqcnn-suction} [--count N] [--seed S]
+               [--checkpoint FILE] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from bt_search.cli.common import int_arg, seed_arg
+from bt_search.errors import SearchError, UsageError
+
+
+def _checkpoint_errors(func):
+    """CheckpointError (a missing or corrupt model file) as a one-line user error."""
+
+    def run(args: argparse.Namespace) -> int:
+        from primitives.learned.checkpoint import CheckpointError
+
+        try:
+            return func(args)
+        except CheckpointError as e:
+            raise SearchError(str(e)) from None
+
+    return run
+
+
+def cmd_data(args: argparse.Namespace) -> int:
+    from bt_search.learning import dataset_module
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise UsageError(f"--out {out}: not empty (data sets are written into a new folder)")
+    summary = dataset_module(args.kind).make_data(out, args.count, args.seed, args.split)
+    print(json.dumps(summary))
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from bt_search.learning import model_module
+
+    metrics = model_module(args.model).train(
+        args.model, Path(args.data), Path(args.out), args.epochs, args.device, args.seed
+    )
+    print(json.dumps(metrics))
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from bt_search.learning import model_module
+
+    ckpt = Path(args.checkpoint) if args.checkpoint else None
+    metrics = model_module(args.model).evaluate(args.model, args.count, args.seed, ckpt)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        for k, v in metrics.items():
+            if isinstance(v, float):
+                print(f"{k:28s} {v:.4f}")
+            elif isinstance(v, (dict, list)):
+                print(f"{k:28s} {json.dumps(v)}")
+            else:
+                print(f"{k:28s} {v}")
+    return 0
+
+
+def add_learning_commands(sub: argparse._SubParsersAction) -> None:
+    """Add ``data``, ``train`` and ``eval`` to the ``bt-search`` subcommands."""
+    from bt_search.learning import DATASETS, MODELS
+
+    count = int_arg("--count", minimum=1)
+    d = sub.add_parser("data", help="generate a training data set in the simulator")
+    d.add_argument("kind", choices=sorted(DATASETS))
+    d.add_argument("--count", type=count, required=True, metavar="N", help="scenes to draw")
+    d.add_argument("--seed", type=seed_arg, default=0, metavar="S")
+    d.add_argument("--out", required=True, metavar="DIR")
+    d.add_argument("--split", choices=("train", "test", "all"), default="train")
+    d.set_defaults(func=_checkpoint_errors(cmd_data))
+
+    t = sub.add_parser("train", help="train a model on a data set")
+    t.add_argument("model", choices=sorted(MODELS))
+    t.add_argument("--data", required=True, metavar="DIR")
+    t.add_argument("--out", required=True, metavar="FILE")
+    t.add_argument("--epochs", type=int_arg("--epochs", minimum=1), metavar="E")
+    t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    t.add_argument("--seed", type=seed_arg, default=0, metavar="S")
+    t.set_defaults(func=_checkpoint_errors(cmd_train))
+
+    e = sub.add_parser("eval", help="evaluate a model on fresh test-split scenes")
+    e.add_argument("model", choices=sorted(MODELS))
+    e.add_argument("--count", type=count, default=None, metavar="N", help="test scenes")
+    e.add_argument("--seed", type=seed_arg, default=1000, metavar="S")
+    e.add_argument("--checkpoint", metavar="FILE", help="default: the shipped model")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.set_defaults(func=_checkpoint_errors(cmd_eval))

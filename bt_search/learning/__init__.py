@@ -1,0 +1,41 @@
+"""Data generation, training and evaluation of the learned models (``bt-search data|train|eval``).
+
+One module per model family, each with the same three functions::
+
+    make_data(out: Path, count: int, seed: int, split: str) -> dict      # summary
+    train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict
+    evaluate(kind: str, count: int, seed: int, checkpoint: Path | None) -> dict
+
+- ``segmentation``: data ``segmentation``, model ``segmenter``;
+- ``recognition``: data ``recognition``, model ``recognizer``;
+- ``grasps``: data ``grasps``, models ``gqcnn-pj`` and ``gqcnn-suction``.
+
+Data always come from the pybullet backend with its sensor model on, seeded, from the
+object set's training split; ``evaluate`` makes its own data from the test split (objects
+never seen in training). The networks themselves live in ``primitives.learned``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+DATASETS = {
+    "segmentation": "bt_search.learning.segmentation",
+    "recognition": "bt_search.learning.recognition",
+    "grasps": "bt_search.learning.grasps",
+}
+MODELS = {
+    "segmenter": "bt_search.learning.segmentation",
+    "recognizer": "bt_search.learning.recognition",
+    "gqcnn-pj": "bt_search.learning.grasps",
+    "gqcnn-suction": "bt_search.learning.grasps",
+}
+
+
+def dataset_module(name: str) -> ModuleType:
+    return importlib.import_module(DATASETS[name])
+
+
+def model_module(kind: str) -> ModuleType:
+    return importlib.import_module(MODELS[kind])

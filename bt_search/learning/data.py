@@ -1,0 +1,119 @@
+"""What every data set shares: seeded scenes from the simulator, shard files, metadata.
+
+A data set is a folder: ``meta.json`` (kind, count, seed, split, the command and the
+environment stamp) and ``shard_NNN.npz`` files of arrays. Everything in it is a function of
+the seed: :func:`scenes` draws scene ``i`` from ``(seed, i)`` alone.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from bt_search.errors import UsageError
+from primitives.determinism import environment
+
+META = "meta.json"
+SCENE_SIZES = (4, 20)
+"""Objects per heap of a training or evaluation scene (inclusive range)."""
+
+
+def scene_backend(split: str, **options):
+    """A pybullet backend drawing heaps from ``split``, with its sensor model on."""
+    from backends.pybullet.backend import PybulletBackend
+
+    return PybulletBackend(split=split, perception="image", **options)
+
+
+def scenes(
+    count: int, seed: int, split: str, sizes: tuple[int, int] = SCENE_SIZES, backend=None
+) -> Iterator[tuple[int, object, object]]:
+    """``count`` seeded heaps: (index, backend reset to the heap, observation with truth).
+
+    Scene ``i`` is a heap of ``n`` objects (``n`` drawn in ``sizes``) from the seed
+    ``(seed, i)``, observed through the sensor model. The backend is yours to act on
+    between scenes (it is reset to the next heap).
+    """
+    own = backend is None
+    b = backend if backend is not None else scene_backend(split)
+    lo, hi = sizes
+    hi = min(hi, b.max_heap_size)
+    try:
+        for i in range(count):
+            rng = np.random.default_rng([int(seed), int(i), 0xDA7A])
+            n = int(rng.integers(lo, hi + 1))
+            heap_seed = int(rng.integers(0, 2**31 - 1))
+            b.generate_heap(n, heap_seed)
+            yield i, b, b.observe_with_truth()
+    finally:
+        if own:
+            b.close()
+
+
+def write_meta(out: Path, kind: str, count: int, seed: int, split: str, **extra) -> None:
+    meta = {
+        "kind": kind,
+        "count": int(count),
+        "seed": int(seed),
+        "split": split,
+        "command": " ".join(["bt-search", *sys.argv[1:]]) if sys.argv else "",
+        "environment": environment(),
+        **extra,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / META).write_text(json.dumps(meta, indent=2) + "\n")
+
+
+def read_meta(data: Path, kind: str) -> dict:
+    """The meta of data set ``data``; UsageError if it is not a ``kind`` data set."""
+    path = Path(data) / META
+    if not path.exists():
+        raise UsageError(f"{data}: not a data set (no {META}; make one with bt-search data)")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise UsageError(f"{path}:{e.lineno}: not valid JSON ({e.msg})") from None
+    if meta.get("kind") != kind:
+        raise UsageError(f"{data}: a {meta.get('kind')!r} data set, not {kind!r}")
+    return meta
+
+
+def write_shard(out: Path, index: int, arrays: dict[str, np.ndarray]) -> Path:
+    path = out / f"shard_{index:03d}.npz"
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def read_shards(data: Path) -> dict[str, np.ndarray]:
+    """Every shard of ``data`` concatenated, array by array (UsageError if none)."""
+    files = sorted(Path(data).glob("shard_*.npz"))
+    files = [f for f in files if ".tmp" not in f.name]
+    if not files:
+        raise UsageError(f"{data}: no shard_*.npz files")
+    parts: dict[str, list[np.ndarray]] = {}
+    for f in files:
+        try:
+            with np.load(f) as z:
+                for k in z.files:
+                    parts.setdefault(k, []).append(z[k])
+        except (OSError, ValueError) as e:
+            raise UsageError(f"{f}: unreadable shard ({e})") from None
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def torch_setup(seed: int, device: str = "cpu", threads: int | None = None):
+    """Seed torch, set its CPU threads, and return the device (UsageError if unavailable)."""
+    import torch
+
+    torch.manual_seed(int(seed))
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda: this torch has no CUDA device")
+    return torch.device(device)

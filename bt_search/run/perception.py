@@ -1,0 +1,126 @@
+"""The perception service the leaves share: segmentation and target recognition.
+
+``Perception`` is handed to every leaf by ``tree.setup(perception=...)`` (the episode
+runner makes one if none is given). It runs the image-only methods on an observation and
+memoises per observation; the learned models are loaded on first use, from the shipped
+checkpoints (``models/``) unless told otherwise. A missing or corrupt checkpoint is a
+:class:`~bt_search.errors.SearchError` naming the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bt_search.errors import SearchError
+from primitives.types import ObjectMask, Observation
+
+SEGMENT_METHODS = ("auto", "ground_truth", "learned", "classical")
+RECOGNIZE_METHODS = ("auto", "ground_truth", "siamese")
+
+
+def resolve_segment(method: str, obs: Observation) -> str:
+    """``auto`` -> ground truth where the backend gives it, else the learned segmenter."""
+    if method == "auto":
+        return "ground_truth" if obs.ground_truth is not None else "learned"
+    if method == "ground_truth" and obs.ground_truth is None:
+        raise SearchError("segment method 'ground_truth' needs a simulated bin with ground truth")
+    return method
+
+
+def resolve_recognize(method: str, obs: Observation) -> str:
+    """``auto`` -> ground truth where the backend gives it, else the Siamese recognizer."""
+    if method == "auto":
+        return "ground_truth" if obs.ground_truth is not None else "siamese"
+    if method == "ground_truth" and obs.ground_truth is None:
+        raise SearchError(
+            "recognize_target method 'ground_truth' needs a simulated bin with ground truth"
+        )
+    return method
+
+
+_LOADED: dict[tuple[str, str], object] = {}
+"""(kind, checkpoint path) -> loaded model: a process loads each checkpoint once."""
+
+
+class Perception:
+    """Segmentation and recognition for one episode's observations (see the module doc).
+
+    ``checkpoints``: model kind -> checkpoint path, overriding the shipped ones.
+    """
+
+    def __init__(self, checkpoints: dict[str, Path] | None = None) -> None:
+        self.checkpoints = dict(checkpoints or {})
+        self._obs: Observation | None = None
+        self._masks: dict[tuple, tuple[ObjectMask, ...]] = {}
+
+    def _model(self, kind: str, loader):
+        from primitives.learned.checkpoint import CheckpointError, default_path
+
+        key = (kind, str(self.checkpoints.get(kind) or default_path(kind)))
+        if key not in _LOADED:
+            try:
+                _LOADED[key] = loader(Path(key[1]))
+            except CheckpointError as e:
+                raise SearchError(str(e)) from None
+        return _LOADED[key]
+
+    def segment(self, obs: Observation, method: str, min_area: int) -> tuple[ObjectMask, ...]:
+        """The visible objects as masks (ids are the heap's with ground truth, else 0..K-1)."""
+        method = resolve_segment(method, obs)
+        if obs is not self._obs:
+            self._obs, self._masks = obs, {}
+        key = (method, min_area)
+        if key in self._masks:
+            return self._masks[key]
+        if method == "ground_truth":
+            masks = tuple(
+                m
+                for m in (ObjectMask.from_mask(o.id, o.modal) for o in obs.ground_truth.objects)
+                if m.area >= min_area
+            )
+        else:
+            labels = self.labels(obs, method)
+            masks = tuple(
+                ObjectMask.from_mask(i, labels == k)
+                for i, k in enumerate(k for k in np.unique(labels) if k > 0)
+            )
+            masks = tuple(m for m in masks if m.area >= min_area)
+            masks = tuple(ObjectMask.from_mask(i, m.mask) for i, m in enumerate(masks))
+        self._masks[key] = masks
+        return masks
+
+    def labels(self, obs: Observation, method: str) -> np.ndarray:
+        """Label image (H,W) int32 of an image-only segmenter (0: background)."""
+        if method == "classical":
+            from primitives.segmentation import segment_classical
+
+            return segment_classical(obs.depth, obs.K, obs.T_world_camera, obs.bin)
+        if method == "learned":
+            from primitives.learned.segmenter import load_segmenter
+
+            model = self._model("segmenter", load_segmenter)
+            return model.segment(obs.depth, obs.K, obs.T_world_camera, obs.bin)
+        raise SearchError(f"unknown segment method {method!r}")
+
+    def scores(self, obs: Observation, masks: tuple[ObjectMask, ...], method: str) -> list[float]:
+        """Each mask's target score in [0, 1]."""
+        method = resolve_recognize(method, obs)
+        if method == "ground_truth":
+            target = obs.ground_truth.target_id
+            return [1.0 if m.id == target else 0.0 for m in masks]
+        if method == "siamese":
+            if not obs.target_views:
+                raise SearchError(
+                    "recognize_target method 'siamese' needs reference images of the target "
+                    "(the simulated bin makes them with --perception image; on a robot give "
+                    "--target-images DIR)"
+                )
+            from primitives.learned.recognizer import load_recognizer
+
+            model = self._model("recognizer", load_recognizer)
+            return [
+                float(s) for s in model.scores(obs.rgb, [m.mask for m in masks], obs.target_views)
+            ]
+        raise SearchError(f"unknown recognize_target method {method!r}")
