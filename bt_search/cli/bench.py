@@ -1,7 +1,8 @@
 """``bt-search bench``: every tree on every heap, in parallel, with a report.
 
 bt-search bench TREE... (--heaps FILE... | --heap-size N... --count K) [--seed S]
-                [--workers W] [--ray ADDRESS] [--set K=V ...] [--trace-first K] --out DIR
+                [--workers W] [--ray ADDRESS] [--set K=V ...] [--trace-first K]
+                [--supervisor script:RULE] --out DIR
 bt-search bench --report DIR      # rebuild the report from DIR/results.jsonl alone
 
 Traced episodes (OUT/traces/*/) get a replay page each, linked from summary.md.
@@ -45,6 +46,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError("--count goes with --heap-size, not --heaps")
     if args.count is not None and args.count < 1:
         raise UsageError(f"--count must be at least 1, got {args.count}")
+    if args.supervisor is not None and not args.supervisor.startswith("script:"):
+        raise UsageError(
+            f"--supervisor {args.supervisor}: a bench takes script:RULE only (no person answers)"
+        )
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
@@ -60,6 +65,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             progress=True,
             ray_address=args.ray,
             backend_options=backend_options(args),
+            supervisor=args.supervisor,
         )
     except DatasetError as e:
         raise UsageError(str(e)) from None
@@ -129,6 +135,7 @@ def trace_first(args: argparse.Namespace, out: Path, records: list[dict]) -> Non
             heap=heap,
             heap_ref=ref,
             backend_options=backend_options(args),
+            supervisor=args.supervisor,
         )
         bench = by_key.get(item_key(item))
         rerun = {k: v for k, v in result.to_json().items() if k != "timing"}
@@ -207,6 +214,12 @@ def add_bench_commands(sub: argparse._SubParsersAction) -> None:
         " 'auto' or HOST:PORT joins a running cluster",
     )
     b.add_argument("--set", action="append", metavar="K=V", help="override a param")
+    b.add_argument(
+        "--supervisor",
+        metavar="script:RULE",
+        help="who answers human_select in every episode: a scripted clicker,"
+        " script:largest_visible_target_first",
+    )
     add_backend_options(b)
     b.add_argument("--out", metavar="DIR", help="results and report go here")
     b.add_argument(

@@ -184,6 +184,15 @@ class ScriptedSupervisor(Supervisor):
         return Choice(None, "give_up")
 
 
+def scripted_supervisor(spec: str) -> ScriptedSupervisor:
+    """A fresh clicker for ``script:RULE`` (one an episode: it remembers the timestep's
+    refused choices); ValueError for another spec or an unknown rule."""
+    kind, _, rule = spec.partition(":")
+    if kind != "script" or not rule:
+        raise ValueError(f"{spec!r} is not script:RULE")
+    return ScriptedSupervisor(rule)
+
+
 def parse_choice(text: str) -> Choice:
     """``"ID grasp|push"`` (``g``/``p`` too; the primitive defaults to grasp) or
     ``q``/``give up``. ValueError if it is neither."""

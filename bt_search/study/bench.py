@@ -192,6 +192,7 @@ def run_unit(items: list[dict]) -> list[dict]:
     from bt_search.language.loader import load_tree
     from bt_search.language.params import parse_overrides
     from bt_search.run.episode import run_episode
+    from bt_search.run.supervisor import scripted_supervisor
 
     t0 = time.perf_counter()
     heap, heap_error = None, None
@@ -213,12 +214,15 @@ def run_unit(items: list[dict]) -> list[dict]:
                     trees[item["tree_file"]] = load_tree(
                         item["tree_file"], parse_overrides(_WORKER["overrides"])
                     )
+                spec = item.get("supervisor")
                 result = run_episode(
                     trees[item["tree_file"]],
                     _WORKER["backend"],
                     heap,
                     heap.seed,
                     planner=_WORKER["planner"],
+                    services={"supervisor": scripted_supervisor(spec)} if spec else None,
+                    max_ticks=10**7 if spec else None,  # as run_one: the leaf bounds its waits
                 )
                 record = {**result.to_json(), **keys}
                 if _WORKER["backend_options"]:
@@ -373,6 +377,7 @@ def run_bench(
     progress: bool = True,
     ray_address: str | None = None,
     backend_options: dict | None = None,
+    supervisor: str | None = None,
 ) -> Path:
     """Run every tree on every heap into ``out_dir`` (results, report); returns ``out_dir``.
 
@@ -384,7 +389,8 @@ def run_bench(
     the caller reads them from the results (``bt-search bench`` then exits with status 1).
     ``backend_options``: keyword arguments of every worker's backend (``perception``,
     ``split``); they are written into each record, and a results file made with other
-    options is refused.
+    options is refused. ``supervisor`` (``script:RULE``): a fresh scripted clicker answers
+    ``human_select`` in each episode; a tree with ``human_select`` needs one.
     """
     from tqdm import tqdm
 
@@ -406,8 +412,18 @@ def run_bench(
             raise UsageError("--ray needs the 'ray' package: pip install ray")
         _check_reachable(ray_address)
     parsed = parse_overrides(overrides)
+    if supervisor is not None:
+        from bt_search.run.supervisor import scripted_supervisor
+
+        try:
+            scripted_supervisor(supervisor)
+        except ValueError as e:
+            raise UsageError(f"--supervisor: {e}") from None
     for tree in trees:
-        load_tree(tree, parsed)
+        root = load_tree(tree, parsed).root
+        asks = any(getattr(b, "leaf_name", None) == "human_select" for b in root.iterate())
+        if asks and supervisor is None:
+            raise UsageError(f"{tree} has human_select: give --supervisor script:RULE")
     sources = resolve_sources(heap_sources, seed)
 
     out_dir = Path(out_dir)
@@ -423,6 +439,8 @@ def run_bench(
             )
     done = {item_key(r) for r in finished if "error" not in r}
     items = work_items([str(t) for t in trees], sources)
+    for it in items:
+        it["supervisor"] = supervisor  # who answers human_select (a spec: picklable)
     todo = [it for it in items if item_key(it) not in done]
     # episodes that raised last time run again; their error lines make way for the records
     retried = {item_key(r) for r in finished if "error" in r} & {item_key(it) for it in todo}
