@@ -16,7 +16,10 @@ from typing import Any
 import primitives  # noqa: F401  first, so CPU kernels are pinned before numpy loads
 
 ENTRY_POINT_GROUP = "bt_search.backends"
-BUILTIN: dict[str, str] = {"pybullet": "backends.pybullet:PybulletBackend"}
+BUILTIN: dict[str, str] = {
+    "pybullet": "backends.pybullet:PybulletBackend",
+    "yumi": "backends.yumi:YumiBackend",
+}
 
 
 def _load(target: str) -> Callable[..., Any]:
