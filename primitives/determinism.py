@@ -9,7 +9,8 @@ generic kernel changed 7 of 18 episodes and switching numpy to its baseline kern
 ``pin_cpu()`` (run when ``primitives`` is first imported, before numpy loads) therefore
 asks both libraries for the kernels every x86-64 machine runs: numpy's baseline only
 (``NPY_DISABLE_CPU_FEATURES``, added to whatever the environment already disables) and
-OpenBLAS's generic ``Prescott`` kernels on one thread. Set ``BT_SEARCH_NATIVE_CPU=1`` to
+OpenBLAS's generic ``Prescott`` kernels on one thread; torch's ATen and oneDNN kernels at
+their baseline ISA too (``TORCH_PIN``). Set ``BT_SEARCH_NATIVE_CPU=1`` to
 skip the pin (faster numpy, results that may differ between machines; the stamp says
 ``pinned: false``). If numpy was imported before bt_search, the pin comes too late for
 that process: ``environment()`` then reports ``pinned: false`` too.
@@ -39,6 +40,10 @@ OPENBLAS_CORE = "Prescott"  # SSE3 kernels: every x86-64 CPU runs them, the same
 # what OpenBLAS then reports (its DYNAMIC_ARCH builds alias Prescott to the Katmai entry)
 OPENBLAS_PINNED_NAMES = ("prescott", "katmai")
 ONE_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+# torch's own kernels: ATen's vectorised CPU code and oneDNN's convolutions pick an ISA per
+# CPU too (AVX-512, AVX2, ...), and their sums round differently; pinned, both run the
+# kernels every x86-64 CPU has (about 2x slower for the segmenter: 0.03 -> 0.07 s)
+TORCH_PIN = {"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41"}
 REPO = Path(__file__).resolve().parent.parent
 LOCK_FILE = REPO / "requirements.lock"
 VERSIONED = {
@@ -86,6 +91,7 @@ def pin_cpu(environ: Any = None) -> bool:
     disabled = env.get("NPY_DISABLE_CPU_FEATURES", "").replace(",", " ").split()
     env["NPY_DISABLE_CPU_FEATURES"] = " ".join(dict.fromkeys([*disabled, *NUMPY_DISPATCH]))
     env["OPENBLAS_CORETYPE"] = OPENBLAS_CORE
+    env.update(TORCH_PIN)
     for var in ONE_THREAD_VARS:
         env.setdefault(var, "1")
     return True
@@ -154,7 +160,23 @@ def is_pinned() -> bool:
         return False
     active, _ = numpy_dispatch()
     cores = openblas_cores()
-    return not active and all(c.lower() in OPENBLAS_PINNED_NAMES for c in cores.values())
+    torch_pinned = all(os.environ.get(k) == v for k, v in TORCH_PIN.items())
+    return (
+        not active
+        and torch_pinned
+        and all(c.lower() in OPENBLAS_PINNED_NAMES for c in cores.values())
+    )
+
+
+def unpin_torch_for_training() -> None:
+    """Let torch use this CPU's fastest kernels in this process (call before torch is
+    imported): training makes a checkpoint once, and the checkpoint is what reproduces;
+    inference stays pinned."""
+    if "torch" in sys.modules:
+        return
+    for k, v in TORCH_PIN.items():
+        if os.environ.get(k) == v:
+            del os.environ[k]
 
 
 @cache
@@ -229,6 +251,7 @@ def environment() -> dict[str, Any]:
             "cpu_dispatch": active,
             "cpu_baseline": baseline,
             "openblas_core": openblas_cores(),
+            "torch_kernels": {k: os.environ.get(k, "native") for k in TORCH_PIN},
             "pinned": is_pinned(),
             "lock": lock_digest(),
             "commit": commit,

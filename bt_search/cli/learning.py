@@ -45,7 +45,9 @@ def cmd_data(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from bt_search.learning import model_module
+    from primitives.determinism import unpin_torch_for_training
 
+    unpin_torch_for_training()  # before torch loads: training runs this CPU's fast kernels
     metrics = model_module(args.model).train(
         args.model, Path(args.data), Path(args.out), args.epochs, args.device, args.seed
     )

@@ -54,13 +54,18 @@ def scenes(
             b.close()
 
 
+def command_line() -> str:
+    """The command that is running, as a user would type it (for provenance notes)."""
+    return " ".join(["bt-search", *sys.argv[1:]])
+
+
 def write_meta(out: Path, kind: str, count: int, seed: int, split: str, **extra) -> None:
     meta = {
         "kind": kind,
         "count": int(count),
         "seed": int(seed),
         "split": split,
-        "command": " ".join(["bt-search", *sys.argv[1:]]) if sys.argv else "",
+        "command": command_line(),
         "environment": environment(),
         **extra,
     }
@@ -83,6 +88,7 @@ def read_meta(data: Path, kind: str) -> dict:
 
 
 def write_shard(out: Path, index: int, arrays: dict[str, np.ndarray]) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
     path = out / f"shard_{index:03d}.npz"
     tmp = path.with_name(path.stem + ".tmp.npz")
     np.savez_compressed(tmp, **arrays)
