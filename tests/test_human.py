@@ -1,8 +1,9 @@
 """The human supervisor (trees/human.yaml, docs/traces.md#human-supervisor): an episode
 whose choices arrive through the live page's ``POST /choose``, as the page's Grasp/Push
 buttons send them (the object picked through the label image the page clicks on), the
-token rule, the terminal supervisor through stdin, the scripted clicker, and real
-clicks in headless Chromium (tests/cdp_pipe.py)."""
+token rule, the terminal supervisor through stdin, the scripted clicker, real clicks in
+headless Chromium (tests/cdp_pipe.py), a region drawn by a real drag there and posted
+directly, and a bench with the scripted clicker."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import sys
 import time
 import urllib.error
 import urllib.request
+from functools import partial
 from urllib.parse import urlsplit
 
 import numpy as np
@@ -23,7 +25,15 @@ from test_live import _get, _url_from
 
 from bt_search.language.loader import load_tree
 from bt_search.run.episode import run_episode
-from bt_search.run.supervisor import Choice, Question, ScriptedSupervisor, Supervisor, parse_choice
+from bt_search.run.supervisor import (
+    Choice,
+    Question,
+    ScriptedSupervisor,
+    Supervisor,
+    object_in_region,
+    parse_choice,
+    parse_region,
+)
 from bt_search.watch.live import LiveServer
 
 TREE = TREES / "human.yaml"
@@ -192,53 +202,60 @@ def test_without_a_supervisor_the_leaf_fails(backend, planner):
     assert not r.success and "no supervisor service" in r.failure_message
 
 
-def test_a_real_click_in_chromium(tmp_path):
-    """The person's part done in headless Chromium: click the target in the bin picture
-    (its pixel from the label image), then the Grasp button, until the episode ends."""
+def _xy(rect: dict, look: dict, u: float, v: float) -> tuple[float, float]:
+    """The viewport point of the centre of pixel (u, v) of ``look`` in the picture ``rect``."""
+    return (
+        rect["x"] + (u + 0.5) / look["width"] * rect["width"],
+        rect["y"] + (v + 0.5) / look["height"] * rect["height"],
+    )
+
+
+def _steer_in_chromium(tmp_path, select, extra: tuple = (), seconds: float = 20) -> tuple:
+    """Run trees/human.yaml on the 5-object heap of seed 1 with the live page, open it in
+    headless Chromium and, for each question, once the page shows the bin it is about,
+    call ``select(browser, question, look, xy)`` (``xy(u, v)``: the viewport point of a
+    pixel of the look) and press Grasp. Returns the result (after :func:`_steered`) and
+    what the page said of each choice taken."""
     from cdp_pipe import CHROMIUM, Browser
 
     assert CHROMIUM.exists(), f"{CHROMIUM} is missing: `make` installs it"
     cmd = CLI + ["run", str(TREE), "--heap-size", "5", "--seed", "1", "--json"]
-    cmd += ["--watch", "--watch-hold", "3"]  # --supervisor page: the default with --watch
+    cmd += ["--watch", "--watch-hold", "3", *extra]  # --supervisor page: the default
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     browser = None
-    clicked = []
+    chosen, said = [], []
+    attr = 'document.body.getAttribute("{}")'.format
     try:
         url, _ = _url_from(proc)
         base = url.split("#")[0]
         browser = Browser(tmp_path / "profile")
         browser.goto(url)
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             data = json.loads(_get(base + "trace.json?since=0")[1])
             if data["done"]:
                 break
             q = data.get("question")
             shown = browser.eval('document.getElementById("choose").getAttribute("data-open")')
-            tick = browser.eval('document.body.getAttribute("data-tick")')
-            latest = data["ticks"][-1]["look"] if data["ticks"] else None
+            tick = browser.eval(attr("data-tick"))
             ticks = data["ticks"]
+            latest = ticks[-1]["look"] if ticks else None
             on_page = ticks[int(tick) - 1]["look"] if tick and int(tick) <= len(ticks) else None
             if q is None or shown != "yes" or latest is None or on_page != latest:
                 time.sleep(0.1)  # the page shows the bin the question is about
                 continue
             look = data["looks"][latest]
-            u, v, _ = _pixel_of(look, q["target_id"])
-            r = browser.rect("#binimg")
-            x = r["x"] + (u + 0.5) / look["width"] * r["width"]
-            y = r["y"] + (v + 0.5) / look["height"] * r["height"]
-            browser.click(x, y)
-            selected = browser.eval('document.body.getAttribute("data-selected")')
-            assert selected == str(q["target_id"]), selected
+            select(browser, q, look, partial(_xy, browser.rect("#binimg"), look))
             browser.click_element("#grasp")
             for _ in range(50):
-                if browser.eval('document.body.getAttribute("data-sent")'):
+                if browser.eval(attr("data-sent")):
                     break
                 time.sleep(0.05)
-            if browser.eval('document.body.getAttribute("data-sent")') == "200":
-                clicked.append(q["target_id"])
+            if browser.eval(attr("data-sent")) == "200":
+                chosen.append(q["target_id"])
+                said.append(browser.eval('document.getElementById("sent").textContent'))
             browser.eval('document.body.removeAttribute("data-sent")')
             time.sleep(0.3)
         out, err = proc.communicate(timeout=15)
@@ -248,4 +265,171 @@ def test_a_real_click_in_chromium(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=5)
-    assert _steered(proc, out, err, clicked)["steps"][-1]["target"]
+    return _steered(proc, out, err, chosen), said
+
+
+def test_a_real_click_in_chromium(tmp_path):
+    """The person's part done in headless Chromium: click the target in the bin picture
+    (its pixel from the label image), then the Grasp button, until the episode ends."""
+
+    def click(browser, q: dict, look: dict, xy) -> None:
+        u, v, _ = _pixel_of(look, q["target_id"])
+        browser.click(*xy(u, v))
+        selected = browser.eval('document.body.getAttribute("data-selected")')
+        assert selected == str(q["target_id"]), selected
+
+    result, _ = _steer_in_chromium(tmp_path, click)
+    assert result["steps"][-1]["target"]
+
+
+def _masks(**boxes: tuple[int, int, int, int]) -> dict[int, np.ndarray]:
+    """Boolean 20 x 30 masks, ``o3=(u0, v0, u1, v1)``: object 3 on that box (ends included)."""
+    out = {}
+    for name, (u0, v0, u1, v1) in boxes.items():
+        m = np.zeros((20, 30), bool)
+        m[v0 : v1 + 1, u0 : u1 + 1] = True
+        out[int(name[1:])] = m
+    return out
+
+
+def test_object_in_region():
+    masks = _masks(o1=(0, 0, 9, 9), o2=(10, 0, 29, 19), o5=(0, 12, 4, 19))
+    # 10 columns of object 1 (rows 0-1) and 3 of object 2: object 1
+    assert object_in_region(masks, (0, 0, 12, 1)) == (1, {1: 20, 2: 6})
+    assert object_in_region(masks, (8, 5, 11, 5)) == (1, {1: 2, 2: 2})  # a tie: smaller id
+    assert object_in_region(masks, (5, 10, 9, 11))[0] is None  # between the masks
+    assert object_in_region(masks, (-50, 15, 2, 99)) == (5, {5: 15})  # clipped to the image
+    assert object_in_region(masks, (40, 0, 60, 5))[0] is None  # off the image
+    assert object_in_region(masks, (-9, -9, -1, -1))[0] is None
+    assert parse_region([12, 9.7, 3, 1]) == (3, 1, 12, 9)  # any two corners
+    for bad in ([1, 2, 3], "1,2,3,4", [1, 2, 3, None], [1, 2, 3, float("nan")], [1, 2, True, 4]):
+        with pytest.raises(ValueError):
+            parse_region(bad)
+
+
+def test_choose_a_region_over_http(tmp_path):
+    """POST /choose with a region: the object with the largest overlap is taken (and
+    named in the answer); a region on no object is 422 and leaves the question open."""
+    (tmp_path / "trace.jsonl").write_text("")
+    sup = Supervisor(name="page")
+    masks = _masks(o1=(0, 0, 9, 9), o2=(10, 0, 29, 19))
+    with LiveServer(tmp_path, supervisor=sup) as server:
+        base = server.url.split("#")[0] + "choose"
+        body = {"region": [5, 0, 14, 3], "primitive": "push", "token": server.token}
+        assert _post(base, body)[0] == 409  # no question open
+        sup.ask(Question(visible={1: 100, 2: 400}, target_id=2, masks=masks))
+        code, answer = _post(base, body | {"region": [0, 12, 9, 19]})  # the gap under 1
+        assert code == 422 and "overlaps no visible object" in answer["error"], answer
+        assert sup.current() is not None and sup.poll() is None  # still open, nothing taken
+        for bad in ({"region": [1, 2]}, {"region": [0, 0, 5, 5], "object": 1},
+                    {"region": [0, 0, 5, 5], "primitive": "give_up"}):  # fmt: skip
+            assert _post(base, body | bad)[0] == 400, bad
+        code, answer = _post(base, body | {"region": [14, 3, 5, 0]})  # 5x4 of 1, 5x4 of 2
+        assert code == 200 and answer == {"ok": True, "object": 1}
+        choice = sup.poll()
+        assert choice == Choice(1, "push") and choice.region == (5, 0, 14, 3)
+
+
+def _drag(browser, x0: float, y0: float, x1: float, y1: float, steps: int = 6) -> None:
+    """A real drag: the left button pressed at (x0, y0), moved, released at (x1, y1)."""
+    press = {"button": "left", "clickCount": 1}
+    browser.send("Input.dispatchMouseEvent", {"type": "mousePressed", "x": x0, "y": y0, **press})
+    for i in range(1, steps + 1):
+        x, y = x0 + (x1 - x0) * i / steps, y0 + (y1 - y0) * i / steps
+        ev = {"type": "mouseMoved", "x": x, "y": y, "button": "left", "buttons": 1}
+        browser.send("Input.dispatchMouseEvent", ev)
+    browser.send("Input.dispatchMouseEvent", {"type": "mouseReleased", "x": x1, "y": y1, **press})
+
+
+def _inner_box(labels: np.ndarray, object_id: int, half: int) -> tuple[int, int, int, int]:
+    """A (2 half + 1)-pixel square (u0, v0, u1, v1) wholly inside ``object_id``'s mask, or
+    the largest that fits around its most inner pixel."""
+    import cv2
+
+    mask = (labels == object_id).astype(np.uint8)
+    inner = cv2.distanceTransform(np.pad(mask, 1), cv2.DIST_C, 3)[1:-1, 1:-1]
+    v, u = np.unravel_index(int(np.argmax(inner)), inner.shape)
+    h = int(min(half, max(0, inner[v, u] - 1)))
+    return int(u - h), int(v - h), int(u + h), int(v + h)
+
+
+def _empty_box(labels: np.ndarray, size: int = 6) -> tuple[int, int, int, int]:
+    """A ``size``-pixel square with no object in it, the one nearest the picture's centre
+    (its top edge lies under the page's sticky header once the picture is scrolled to)."""
+    import cv2
+
+    free = (labels == 255).astype(np.uint8)
+    inner = cv2.distanceTransform(np.pad(free, 1), cv2.DIST_C, 3)[1:-1, 1:-1]
+    vs, us = np.nonzero(inner > size)
+    assert len(us), "no free square"
+    h, w = labels.shape
+    k = int(np.argmin((us - w / 2) ** 2 + (vs - h / 2) ** 2))
+    return int(us[k]), int(vs[k]), int(us[k]) + size - 1, int(vs[k]) + size - 1
+
+
+def test_a_drawn_region_in_chromium(tmp_path):
+    """The person drags rectangles on the bin picture in headless Chromium: one over no
+    object is refused on the page (no choice can be sent), one inside the target selects
+    it, and Grasp sends the region, which the tree maps to the target, until the episode
+    ends."""
+    from bt_search.watch.trace import load_trace
+
+    attr = 'document.body.getAttribute("{}")'.format
+    refused = []
+
+    def drag(browser, q: dict, look: dict, xy) -> None:
+        labels = _pixel_of(look, q["target_id"])[2]
+        if not refused:  # first a region on no object: refused, with the reason shown
+            u0, v0, u1, v1 = _empty_box(labels)
+            _drag(browser, *xy(u0, v0), *xy(u1, v1))
+            assert browser.eval(attr("data-refused")) == f"{u0},{v0},{u1},{v1}"
+            text = browser.eval('document.getElementById("selected").textContent')
+            assert "overlaps no object" in text, text
+            assert browser.eval('document.getElementById("grasp").disabled') is True
+            assert browser.eval('document.getElementById("regionbox").className') == "refused"
+            refused.append(text)
+        u0, v0, u1, v1 = _inner_box(labels, q["target_id"], 3)
+        _drag(browser, *xy(u1, v1), *xy(u0, v0))  # corner to corner, either way
+        assert browser.eval(attr("data-region")) == f"{u0},{v0},{u1},{v1}"
+        assert browser.eval(attr("data-selected")) == str(q["target_id"])
+
+    trace = tmp_path / "t"
+    result, said = _steer_in_chromium(tmp_path, drag, ("--trace", str(trace)), seconds=25)
+    assert refused and result["steps"][-1]["target"]
+    assert all("(the largest overlap with the region)" in s for s in said), said
+    messages = [n["message"] for t in load_trace(trace).ticks for n in t["nodes"].values()]
+    assert any("(largest overlap with region [" in m for m in messages)
+
+
+def test_bench_with_a_scripted_supervisor(tmp_path, capsys):
+    """A bench of trees/human.yaml on 2 heaps with the scripted clicker: every episode is
+    the one ``run --supervisor script:...`` gives on that heap; page and terminal (and no
+    supervisor at all) are one-line usage errors."""
+    from bt_search.cli import main
+    from bt_search.study.datasets import heap_seed
+    from bt_search.study.results import RESULTS, read_results
+
+    script = "script:largest_visible_target_first"
+    out = tmp_path / "bench"
+    args = ["bench", str(TREE), "--heap-size", "5", "--count", "2", "--seed", "1"]
+    assert main(args + ["--workers", "1", "--supervisor", script, "--out", str(out),
+                        "--trace-first", "1"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    assert "differs" not in err and "no result record" not in err
+    records = sorted(read_results(out / RESULTS), key=lambda r: r["index"])
+    assert [r["index"] for r in records] == [0, 1] and all("error" not in r for r in records)
+    for r in records:
+        seed = heap_seed(1, r["index"])
+        assert main(["run", str(TREE), "--heap-size", "5", "--seed", str(seed),
+                     "--supervisor", script, "--json"]) == 0  # fmt: skip
+        alone = json.loads(capsys.readouterr().out)
+        assert r["success"] and r["n_actions"] >= 1
+        assert r["steps"] == alone["steps"] and r["success"] == alone["success"]
+    for bad, says in ((["--supervisor", "page"], "a bench takes script:RULE only"),
+                      (["--supervisor", "terminal"], "a bench takes script:RULE only"),
+                      (["--supervisor", "script:nope"], "unknown script 'nope'"),
+                      ([], "has human_select: give --supervisor script:RULE")):  # fmt: skip
+        assert main(args + bad + ["--out", str(tmp_path / "no")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert says in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "no").exists()

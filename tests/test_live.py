@@ -1,12 +1,14 @@
 """The live view (``bt-search run --watch``, docs/traces.md#live-view): a real run in a
 subprocess serves the page on 127.0.0.1 only; its JSON endpoint gives the trace's ticks
 (growing to the episode's), the page in headless Chromium polls it and shows the latest
-tick's statuses, the server stops by itself after ``--watch-hold``. ``--watch text``
-prints the tree with the statuses of every tick."""
+tick's statuses, the server stops by itself after ``--watch-hold``. Served on another
+address than 127.0.0.1, every endpoint needs the token, and the page passes it on.
+``--watch text`` prints the tree with the statuses of every tick."""
 
 from __future__ import annotations
 
 import json
+import re
 import selectors
 import subprocess
 import sys
@@ -190,3 +192,53 @@ def test_watch_text_on_a_terminal_redraws():
     frames = stream.getvalue().split(TextWatch.CLEAR)
     assert frames[0] == "" and len(frames) == 3  # clear, then the whole tree, each tick
     assert frames[2].startswith("tick 2: SUCCESS\n") and "[SUCCESS]" in frames[2]
+
+
+def _post(url: str, body: bytes) -> int:
+    req = urllib.request.Request(url, body, {"Content-Type": "application/json"}, method="POST")
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
+
+
+@pytest.mark.parametrize("with_supervisor", [True, False])
+def test_token_on_every_endpoint_off_localhost(tmp_path, with_supervisor):
+    """On 127.0.0.2 (not 127.0.0.1: as with --host) the page, /trace.json, a choice and a
+    path that does not exist all answer 403 without the token or with a wrong one; the
+    URL carries it in the query, and the page in headless Chromium passes it on to its
+    own requests (it reads the trace to its end)."""
+    from bt_search.run.supervisor import Question, Supervisor
+    from bt_search.watch.trace import FORMAT, VERSION
+
+    tree = {"name": "t", "file": "t.yaml", "params": {}, "nodes": []}
+    header = {"kind": "header", "format": FORMAT, "version": VERSION, "tree": tree}
+    end = {"kind": "end", "ticks": 0, "result": {"success": False, "n_actions": 0}}
+    (tmp_path / "trace.jsonl").write_text(json.dumps(header) + "\n" + json.dumps(end) + "\n")
+    sup = Supervisor(name="page") if with_supervisor else None
+    with LiveServer(tmp_path, supervisor=sup, host="127.0.0.2") as server:
+        token = server.token
+        assert token and server.url == f"http://127.0.0.2:{server.address[1]}/?token={token}"
+        base = server.url.split("?")[0]
+        for path in ("", "index.html", "trace.json?since=0", "nothing", "images/obs_001.png"):
+            sep = "&" if "?" in path else "?"
+            assert _get(base + path)[0] == 403, path
+            assert _get(f"{base}{path}{sep}token=wrong")[0] == 403, path
+            code = _get(f"{base}{path}{sep}token={token}")[0]
+            assert code == (404 if path.startswith(("nothing", "images")) else 200), path
+        good = json.dumps({"object": 1, "primitive": "grasp"}).encode()
+        with_token = json.dumps({"object": 1, "primitive": "grasp", "token": token}).encode()
+        for body in (good, b"not json", json.dumps({"token": "wrong"}).encode()):
+            assert _post(base + "choose", body) == 403
+        assert _post(base + "choose?token=wrong", with_token) == 403
+        assert _post(base + "nothing", good) == 403
+        if with_supervisor:
+            sup.ask(Question(visible={1: 100}, target_id=1))
+            assert _post(base + "choose", with_token) == 200  # the token in the body
+            sup.ask(Question(visible={1: 100}, target_id=1))
+            assert _post(base + "choose?token=" + token, good) == 200  # or in the query
+        else:
+            assert _post(base + "choose?token=" + token, good) == 404
+        dom = _chromium(tmp_path / "profile", server.url, "--dump-dom")
+        assert re.search(r'<body[^>]*data-live="done"', dom), dom[:500]

@@ -1,7 +1,8 @@
 """The replay page (``bt-search replay``, docs/traces.md#replay) opened in a real headless
 Chromium (Debian's ``chromium``, which ``make`` installs): the DOM after the page's
 script ran shows, at the tick that ``#tick=N`` selects, each node's status as the trace
-recorded it; a screenshot is a real picture; the page fetches nothing from the network."""
+recorded it; a screenshot is a real picture; the page fetches nothing from the network;
+each action is drawn where it acts (projected through the look's camera model)."""
 
 from __future__ import annotations
 
@@ -174,3 +175,105 @@ def test_hover_names_the_object_under_the_mouse(page, tmp_path):
     dom = _chromium(tmp_path / "profile", f"{copy.as_uri()}#tick=1", "--dump-dom")
     hover = re.search(r'data-hover="([^"]*)"', dom)
     assert hover and hover.group(1) == f"object {target} (target)|no object"
+
+
+class _Marks(HTMLParser):
+    """The SVG elements the page drew over the bin picture: (tag, attributes)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.found: list[tuple[str, dict]] = []
+        self._inside = False
+
+    def handle_starttag(self, tag: str, attrs: list) -> None:
+        a = dict(attrs)
+        if a.get("id") == "overlay":
+            self._inside = True
+        elif self._inside and tag in ("circle", "line", "polyline", "text"):
+            self.found.append((tag, a))
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag == "svg":
+            self._inside = False
+
+
+def _on(labels, p, object_id: int, r: int = 1) -> bool:
+    """Whether ``object_id`` is within ``r`` pixels of the point ``p`` (u, v)."""
+    u, v = round(p[0]), round(p[1])
+    return bool((labels[max(0, v - r) : v + r + 1, max(0, u - r) : u + r + 1] == object_id).any())
+
+
+def test_actions_are_drawn_where_they_act(page, tmp_path):
+    """Each tick's action, projected through its look's camera model, lands on the object
+    it acts on in the look's label image (the suction cup and the jaws' centre on it, the
+    push's path across it), and the page draws it there in Chromium."""
+    import numpy as np
+
+    from bt_search.watch.replay import SCALE, page_data
+
+    trace_dir, html = page
+    t = load_trace(trace_dir)
+    ticks = {}
+    for entry, rec in zip(page_data(t)["ticks"], t.ticks, strict=True):
+        a, m = rec["action"], entry["marks"]
+        if a is None:
+            assert m is None
+            continue
+        assert m["kind"] == a["primitive"]
+        labels = t.image(rec["tick"], "labels")
+        if m["kind"] == "suction":
+            assert _on(labels, m["point"], a["object"]), m
+        elif m["kind"] == "parallel_jaw":
+            (u1, v1), (u2, v2) = m["jaws"]
+            assert _on(labels, ((u1 + u2) / 2, (v1 + v2) / 2), a["object"]), m
+            assert 5 < np.hypot(u2 - u1, v2 - v1) < 60  # a jaw opening of a few cm
+        else:
+            path = np.linspace(m["start"], m["end"], 50)
+            assert any(_on(labels, p, a["object"], 0) for p in path), m
+        ticks.setdefault(m["kind"], (rec["tick"], m))
+    assert set(ticks) == {"suction", "parallel_jaw", "push"}
+
+    def at(p) -> tuple[float, float]:
+        return (p[0] + 0.5) * SCALE, (p[1] + 0.5) * SCALE
+
+    for kind, (tick, m) in ticks.items():
+        dom = _Marks()
+        dom.feed(_chromium(tmp_path / f"p{tick}", f"{html.resolve().as_uri()}#tick={tick}",
+                           "--dump-dom"))  # fmt: skip
+        drawn = {a.get("class"): (tag, a) for tag, a in dom.found}
+        if kind == "suction":
+            x, y = at(m["point"])
+            cup = drawn["cup"][1]
+            assert float(cup["cx"]) == pytest.approx(x) and float(cup["cy"]) == pytest.approx(y)
+        else:
+            start, end = m["jaws"] if kind == "parallel_jaw" else (m["start"], m["end"])
+            line = drawn["jaws" if kind == "parallel_jaw" else "push"][1]
+            got = [float(line[k]) for k in ("x1", "y1", "x2", "y2")]
+            assert got == pytest.approx([*at(start), *at(end)])
+            assert ("finger" if kind == "parallel_jaw" else "push-head") in drawn
+        assert not any(tag == "text" for tag, _ in dom.found)  # no cross and label: v2 draws
+
+
+def test_a_version_1_trace_marks_the_object(page, tmp_path):
+    """A version 1 trace has no camera model: the page marks the acted-on object with a
+    cross, as before."""
+    import json
+    import shutil
+
+    from bt_search.watch.replay import page_data, write_replay
+    from bt_search.watch.trace import TRACE_FILE
+
+    trace_dir, _ = page
+    old = tmp_path / "v1"
+    shutil.copytree(trace_dir, old)
+    lines = [json.loads(x) for x in (old / TRACE_FILE).read_text().splitlines()]
+    lines[0]["version"] = 1
+    for rec in lines[1:]:
+        (rec.get("observation") or {}).pop("camera", None)
+    (old / TRACE_FILE).write_text("".join(json.dumps(x) + "\n" for x in lines))
+    assert all(e["marks"] is None for e in page_data(load_trace(old))["ticks"])
+    html = write_replay(old, tmp_path / "v1.html")
+    dom = _Marks()
+    dom.feed(_chromium(tmp_path / "profile", f"{html.as_uri()}#tick=1", "--dump-dom"))
+    assert [tag for tag, _ in dom.found] == ["circle", "line", "line", "text"]
+    assert not any(a.get("class") for _, a in dom.found)

@@ -1,6 +1,7 @@
 """Episode traces (docs/traces.md): a round trip on a real pybullet episode, results the
 same with and without a trace, ``run --heaps FILE --index I`` reproducing a bench record,
-``bench --trace-first``, and the pictures of a fully hidden target."""
+``bench --trace-first``, each look's camera model (and version 1 traces, which have none,
+still read), and the pictures of a fully hidden target."""
 
 from __future__ import annotations
 
@@ -173,3 +174,38 @@ def test_run_heaps_index_usage_errors(heap_file, args, message, capsys):
     args = [str(heap_file) if a == "H" else a for a in args]
     assert main(["run", str(TREE), *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_trace_carries_the_camera(heap_file, traced, backend, tmp_path):
+    """Every look records K and T_world_camera (version 2), those of the backend's camera;
+    a version 1 trace (no camera) still reads, a later version does not."""
+    from bt_search.study.datasets import load_heaps
+    from bt_search.watch.trace import READABLE, TRACE_FILE, VERSION
+
+    trace_dir, _ = traced
+    t = load_trace(trace_dir)
+    heap = load_heaps(heap_file).heaps[1]
+    backend.reset(heap, seed=heap.seed)
+    obs = backend.observe()
+    looks = [r for r in t.ticks if r["observation"] is not None]
+    assert looks and VERSION == 2 and READABLE == (1, 2)
+    for r in looks:
+        K, T = t.camera(r["tick"])
+        assert K.shape == (3, 3) and T.shape == (4, 4)
+        assert np.allclose(K, obs.K, atol=1e-9) and np.allclose(T, obs.T_world_camera, atol=1e-9)
+    lines = [json.loads(x) for x in (trace_dir / TRACE_FILE).read_text().splitlines()]
+    for version, ok in ((1, True), (3, False)):
+        old = tmp_path / f"v{version}"
+        old.mkdir()
+        (old / "images").symlink_to(trace_dir / "images")
+        lines[0]["version"] = version
+        for rec in lines[1:]:
+            (rec.get("observation") or {}).pop("camera", None)
+        (old / TRACE_FILE).write_text("".join(json.dumps(x) + "\n" for x in lines))
+        if ok:
+            v1 = load_trace(old)
+            assert v1.camera(looks[0]["tick"]) is None and len(v1.ticks) == len(t.ticks)
+            assert v1.image(1, "colour").shape == t.image(1, "colour").shape
+        else:
+            with pytest.raises(ValueError, match="trace version 3, expected 1 or 2"):
+                load_trace(old)
