@@ -7,7 +7,9 @@ inline, every image is a base64 data URI, and the trace itself is an inline
 coloured by each node's status at the selected tick, a timeline slider (arrow keys,
 Home/End), the bin picture of that tick (masks, ids, the target and its hidden
 silhouette drawn by :func:`bt_search.watch.pictures.draw_observation`; the planned
-action's object marked; the object id under the mouse as a tooltip), the blackboard
+action drawn over it as the pictures draw it, projected through the look's camera model
+(:func:`action_marks`; a version 1 trace has none: its object is marked); the object id
+under the mouse as a tooltip), the blackboard
 summary and a small plot of v_t and reward over the episode. ``#tick=N`` in the URL
 selects tick N.
 
