@@ -36,8 +36,7 @@ from backends.yumi.client import YumiClient
 from backends.yumi.config import CellConfig, load_cell
 from backends.yumi.errors import CameraError, RefusedError, RobotError
 from backends.yumi.plans import CheckHold, MotionPlan, Move, check_plan, plan_action
-from primitives import types as _types
-from primitives.types import Action, Observation
+from primitives.types import Action, Observation, TargetView
 
 DEFAULT_ROBOT = "127.0.0.1:5000"
 
@@ -75,7 +74,6 @@ def load_target_views(folder: str | Path) -> tuple:
     (white where the target is) or, without one, the whole image."""
     import cv2
 
-    view = getattr(_types, "TargetView", None)
     folder = Path(folder)
     files = sorted(f for f in folder.glob("*.png") if not f.stem.endswith("_mask"))
     if not files:
@@ -89,8 +87,23 @@ def load_target_views(folder: str | Path) -> tuple:
         m = cv2.imread(str(mpath), cv2.IMREAD_GRAYSCALE) if mpath.exists() else None
         mask = (m > 127) if m is not None else np.ones(bgr.shape[:2], dtype=bool)
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        views.append(view(rgb=rgb, mask=mask) if view is not None else (rgb, mask))
+        views.append(TargetView(rgb=rgb, mask=mask))
     return tuple(views)
+
+
+def write_target_views(views: tuple, folder: str | Path) -> list[Path]:
+    """Write reference views as :func:`load_target_views` reads them."""
+    import cv2
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i, v in enumerate(views):
+        f = folder / f"target_{i:02d}.png"
+        cv2.imwrite(str(f), cv2.cvtColor(np.asarray(v.rgb, dtype=np.uint8), cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(folder / f"target_{i:02d}_mask.png"), np.asarray(v.mask, np.uint8) * 255)
+        written.append(f)
+    return written
 
 
 class YumiBackend:
@@ -102,6 +115,10 @@ class YumiBackend:
     """
 
     name = "yumi"
+    paced = True
+    """poll() waits up to ``poll_wait`` s for the action: the tree ticks at most ~20 times a
+    second while the arm moves, and a run needs no tick limit beyond its step guards."""
+    poll_wait = 0.05
 
     def __init__(
         self,
@@ -175,7 +192,6 @@ class YumiBackend:
             self.ended = type(e).__name__
             raise
         self.timers["rendering"] += time.perf_counter() - t0
-        extra = {"target_views": self.target_views} if self.target_views else {}
         return Observation(
             rgb=frame.rgb,
             depth=frame.depth,
@@ -183,7 +199,7 @@ class YumiBackend:
             T_world_camera=self.cell.T_world_camera,
             bin=self.cell.bin,
             ground_truth=None,
-            **extra,
+            target_views=self.target_views,
         )
 
     def plan(self, action: Action) -> MotionPlan:
@@ -215,6 +231,7 @@ class YumiBackend:
 
     def poll(self) -> ActionResult | None:
         if self._worker is not None:
+            self._worker.join(timeout=self.poll_wait)
             if self._worker.is_alive():
                 return None
             self._worker = None
@@ -335,4 +352,11 @@ class YumiBackend:
         )
 
 
-__all__ = ["DEFAULT_ROBOT", "RobotHeap", "YumiBackend", "load_target_views", "parse_robot"]
+__all__ = [
+    "DEFAULT_ROBOT",
+    "RobotHeap",
+    "YumiBackend",
+    "load_target_views",
+    "parse_robot",
+    "write_target_views",
+]

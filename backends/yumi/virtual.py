@@ -17,6 +17,10 @@ What the rollouts collision-check (the grasp's vertical descent, the suction too
 pusher at its start) is what can collide here: a collision is answered with status 2,
 as motion supervision would stop the arm. Other moves are not collision-checked.
 
+The camera's frames go through the pybullet backend's sensor model (``noisy``: depth
+noise and dropout, colour noise), as a real RGB-D sensor's would; ``target_views()`` are
+the target's reference images, which the command line writes as a lab's photographs.
+
 Faults for tests (``faults``): ``die@N`` (the controller dies during its N-th move),
 ``garble@N`` (the N-th reply is garbage), ``slow@N`` (the N-th reply comes ``slow_s``
 late), ``camera-gone@N`` (the camera stops after N frames). N counts requests over both
@@ -26,8 +30,6 @@ arms (frames for the camera), from 1.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import math
 import os
 import random
 import socket
@@ -108,6 +110,7 @@ class VirtualController:
         faults: tuple[Fault, ...] = (),
         slow_s: float = 30.0,
         exit_on_die: bool = False,
+        noisy: bool = True,
     ) -> None:
         self.cell = cell or load_cell()
         self.time_scale = float(time_scale)
@@ -115,7 +118,9 @@ class VirtualController:
         self.slow_s = slow_s
         self.exit_on_die = exit_on_die
         w, h = self.cell.camera_size
-        self.sim = PybulletBackend(bin=self.cell.bin, width=w, height=h)
+        self.sim = PybulletBackend(
+            bin=self.cell.bin, width=w, height=h, perception="image" if noisy else "ground_truth"
+        )
         cam_T = self.cell.T_world_camera
         if not np.allclose(cam_T, self.sim.camera.T_world_camera, atol=1e-6):
             raise ValueError(
@@ -292,6 +297,11 @@ class VirtualController:
             with self.lock:
                 obs = self.sim.observe()
             conn.sendall(encode_frame(obs.rgb, obs.depth, obs.K))
+
+    def target_views(self) -> tuple:
+        """Reference images of the heap's target (what a lab photographs before a run)."""
+        with self.lock:
+            return self.sim.target_views()
 
     def close(self) -> None:
         """Close every port and connection (idempotent); the simulation stays readable."""
@@ -537,5 +547,3 @@ def serve_forever(vc: VirtualController) -> None:  # pragma: no cover - the CLI'
 
 
 __all__ = ["FAULT_KINDS", "Fault", "Truth", "VirtualController", "serve_forever"]
-
-_ = (dataclasses, math)

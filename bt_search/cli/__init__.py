@@ -14,6 +14,7 @@ import argparse
 import os
 import sys
 
+from backends.yumi.errors import RobotError
 from bt_search.cli.bench import add_bench_commands
 from bt_search.cli.common import EXIT_USAGE
 from bt_search.cli.heaps import add_heaps_commands
@@ -21,6 +22,7 @@ from bt_search.cli.learning import add_learning_commands
 from bt_search.cli.replay import add_replay_commands
 from bt_search.cli.run import add_run_commands
 from bt_search.cli.trees import add_tree_commands
+from bt_search.cli.yumi import EXIT_ROBOT, add_yumi_commands
 from bt_search.errors import SearchError, TreeError, UsageError
 
 __all__ = ["build_parser", "main"]
@@ -37,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_commands(sub)
     add_replay_commands(sub)
     add_learning_commands(sub)
+    add_yumi_commands(sub)
     return p
 
 
@@ -51,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, SearchError) as e:
         print(f"bt-search: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except RobotError as e:  # backends.yumi: unsafe motion, a controller or camera fault
+        print(f"bt-search: robot: {e}", file=sys.stderr)
+        return EXIT_ROBOT
     except KeyboardInterrupt:
         print("bt-search: interrupted", file=sys.stderr)
         return 130

@@ -17,6 +17,7 @@ from bt_search.cli.common import (
     make_backend,
     seed_arg,
 )
+from bt_search.cli.yumi import add_robot_options, robot_options
 from bt_search.errors import UsageError
 from primitives.cache import cache_dir
 from primitives.determinism import environment
@@ -136,7 +137,8 @@ def run_one(
         result = run_episode(
             tree, backend, heap, seed, planner=planner, on_tick=on_tick, visitors=(recorder,),
             services={"supervisor": sup} if sup is not None else None,
-            max_ticks=10**7 if sup is not None else None,  # waits are bounded by the leaf
+            # waits are bounded by the leaf; a robot's actions by its controller's timeouts
+            max_ticks=10**7 if sup is not None or getattr(backend, "paced", False) else None,
         )  # fmt: skip
         if writer is not None:
             writer.finish(result)
@@ -253,7 +255,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         hold=args.watch_hold,
         supervisor=args.supervisor,
         host=args.host,
-        backend_options=backend_options(args),
+        backend_options={**backend_options(args), **robot_options(args)},
     )
     if args.json:
         print(json.dumps({**result.to_json(), "environment": environment()}))
@@ -310,6 +312,7 @@ def add_run_commands(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--json", action="store_true", help="print the result as one JSON object")
     run.add_argument("--backend", default="pybullet")
     add_backend_options(run)
+    add_robot_options(run)
     run.add_argument("--trace", metavar="DIR", help="write the episode's trace here")
     run.add_argument("--heaps", metavar="FILE", help="run a heap of this dataset (with --index)")
     run.add_argument(
