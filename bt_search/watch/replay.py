@@ -228,7 +228,7 @@ main { display: flex; gap: 14px; padding: 0 14px 14px; align-items: flex-start; 
 #regionbox { position: absolute; pointer-events: none; border: 2px dashed #00e5ff;
   background: rgba(0, 229, 255, 0.12); box-sizing: border-box; }
 #regionbox.refused { border-color: #ff3c3c; background: rgba(255, 60, 60, 0.15); }
-#how { color: #555; }
+#how { color: #555; } body[data-refused] #selected { color: #c62828; font-weight: 600; }
 #choose { margin-top: 6px; padding: 6px; border: 2px solid #d08a00; background: #fff8e6; }
 table { border-collapse: collapse; margin-bottom: 8px; }
 td, th { border: 1px solid #ddd; padding: 1px 6px; text-align: left; vertical-align: top;
