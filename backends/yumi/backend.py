@@ -167,7 +167,7 @@ class YumiBackend:
         self._target_extracted = False
         self.ended = None
         if self.sensor is None:
-            self.sensor = open_sensor(self.camera_spec, self.cell.timeouts["reply"])
+            self.sensor = open_sensor(self.camera_spec, self.cell.timeouts.get("camera", 10.0))
         if self.dry_run:
             self.tcp = {n: np.asarray(a.home, dtype=float) for n, a in self.cell.arms.items()}
             return

@@ -141,7 +141,7 @@ class ArmLink:
             if len(buf) > protocol.MAX_MESSAGE:
                 return buf[: protocol.MAX_MESSAGE].decode("latin-1")
         end = buf.index(protocol.TERMINATOR.encode()) + 1
-        return buf[:end].decode("ascii")
+        return buf[:end].decode("latin-1")  # a non-ASCII reply fails to parse, named
 
     def close(self) -> None:
         with contextlib.suppress(Exception):

@@ -68,4 +68,5 @@ timeouts:                # s
   connect: 3.0
   reply: 5.0             # for requests that do not move
   motion_margin: 3.0     # a move may take its distance / speed plus this
+  camera: 10.0           # for a frame
 camera: {width: 320, height: 240}

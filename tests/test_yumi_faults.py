@@ -1,0 +1,163 @@
+"""YuMi faults: each ends the episode with one clear line (exit status 3) and leaves no
+process or worker thread behind: the controller dying mid-motion, a garbled reply, a slow
+reply, a refused connection, the camera going away, an unsafe plan refused before anything
+is sent."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import yaml
+
+from backends.yumi.config import VIRTUAL_CELL
+from backends.yumi.virtual import Fault, VirtualController
+from bt_search.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+PUSH_TREE = str(ROOT / "tests" / "trees" / "yumi_push.yaml")
+BT_SEARCH = str(Path(sys.executable).parent / "bt-search")
+# requests 1-6 connect (Ping, State, GetPose on each arm); the first push plan is then
+# 7 GripperMove, 8 MoveL above the start, 9 MoveL descend, 10 MoveL push, ...
+
+
+def _children() -> list[int]:
+    """Pids of this process's live children."""
+    me, kids = os.getpid(), []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat.rsplit(")", 1)[1].split()
+            if int(fields[1]) == me and fields[0] != "Z":
+                kids.append(int(d.name))
+    return kids
+
+
+def _run(vc: VirtualController | None, capsys, *extra: str, robot=None, camera=None) -> tuple:
+    rc = main(
+        [
+            "run", PUSH_TREE, "--backend", "yumi", "--heap-size", "6",
+            "--robot", robot or vc.robot_address, "--camera", camera or vc.camera_address, *extra,
+        ]
+    )  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert not [t for t in threading.enumerate() if t.name == "yumi-plan"]
+    return rc, err
+
+
+def _fault_vc(*faults: Fault, slow_s: float = 30.0) -> VirtualController:
+    return VirtualController(heap_size=6, seed=3, faults=faults, slow_s=slow_s).start()
+
+
+def test_controller_dying_mid_motion_ends_the_run_with_one_line_and_no_process_left():
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    vc = subprocess.Popen(
+        [BT_SEARCH, "yumi-virtual", "--port", "0", "--heap-size", "6", "--seed", "3",
+         "--time-scale", "0", "--fault", "die@9"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+    )  # fmt: skip
+    try:
+        args = vc.stdout.readline().split()
+        assert args[0] == "--robot", vc.stderr.read()
+        run = subprocess.run(
+            [BT_SEARCH, "run", PUSH_TREE, "--backend", "yumi", "--heap-size", "6", *args],
+            capture_output=True, text=True, timeout=60, env=env, cwd=ROOT,
+        )  # fmt: skip
+        vc_rc = vc.wait(timeout=10)
+    finally:
+        if vc.poll() is None:
+            vc.kill()
+            vc.wait()
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 3, run.stderr
+    assert len(lines) == 1 and lines[0].startswith(
+        "bt-search: robot: controller connection lost: the right arm (127.0.0.1:"
+    ), run.stderr
+    assert "during MoveL" in lines[0] and "nothing more is sent" in lines[0]
+    assert vc_rc == 70 and "dying mid-motion" in vc.stderr.read()
+    assert not _children()
+
+
+def test_garbled_reply(capsys):
+    vc = _fault_vc(Fault("garble", 8))
+    try:
+        rc, err = _run(vc, capsys)
+    finally:
+        vc.shutdown()
+    assert rc == 3 and len(err) == 1
+    assert err[0].startswith(
+        "bt-search: robot: garbled controller reply: the right arm answered MoveL"
+    )
+    assert sum("MoveL" in line for line in vc.truth.log) == 1  # nothing sent after it
+
+
+def test_slow_reply_times_out(tmp_path, capsys):
+    d = yaml.safe_load(VIRTUAL_CELL.read_text())
+    d["timeouts"] = {"connect": 1.0, "reply": 0.4, "motion_margin": 0.5}
+    cell = tmp_path / "cell.yaml"
+    cell.write_text(yaml.safe_dump(d))
+    vc = _fault_vc(Fault("slow", 7), slow_s=1.5)
+    try:
+        rc, err = _run(vc, capsys, "--robot-config", str(cell))
+    finally:
+        vc.shutdown()
+    assert rc == 3 and len(err) == 1
+    assert err[0] == (
+        f"bt-search: robot: controller timeout: no reply from the right arm "
+        f"(127.0.0.1:{vc.ports['right']}) to GripperMove within 0.4 s; nothing more is sent"
+    )
+
+
+def test_refused_connection(capsys):
+    vc = _fault_vc()
+    port = vc.ports["left"]
+    vc.shutdown()  # nothing listens there now
+    rc, err = _run(None, capsys, robot=f"127.0.0.1:{port}", camera=f"virtual:127.0.0.1:{port + 2}")
+    assert rc == 3 and err == [
+        f"bt-search: robot: controller unreachable: the left arm's server at 127.0.0.1:{port}: "
+        "connection refused"
+    ]
+
+
+def test_camera_going_away(capsys):
+    vc = _fault_vc(Fault("camera-gone", 1))
+    try:
+        rc, err = _run(vc, capsys)
+    finally:
+        vc.shutdown()
+    assert rc == 3 and len(err) == 1
+    assert err[0].startswith(
+        f"bt-search: robot: camera fault: the camera at 127.0.0.1:{vc.ports['camera']} went away"
+    )
+    assert sum("push: " in line for line in vc.truth.log) == 1  # the first action ran
+
+
+def test_unsafe_plan_is_refused_before_anything_is_sent(tmp_path, capsys):
+    d = yaml.safe_load(VIRTUAL_CELL.read_text())
+    d["speeds"]["push"] = 0.4  # above the 0.25 m/s cap
+    cell = tmp_path / "cell.yaml"
+    cell.write_text(yaml.safe_dump(d))
+    vc = _fault_vc()
+    try:
+        rc, err = _run(vc, capsys, "--robot-config", str(cell))
+    finally:
+        vc.shutdown()
+    assert rc == 3 and err == [
+        "bt-search: robot: speed cap: step 4 (push) of the right arm's push plan: 400 mm/s, "
+        "the cap is 250 mm/s"
+    ]
+    assert len(vc.truth.log) == 6  # the connection's Ping, State, GetPose on each arm only
+
+
+@pytest.mark.parametrize("flag", ["--robot", "--dry-run"])
+def test_robot_options_need_the_yumi_backend(flag, capsys):
+    args = [flag, "127.0.0.1"] if flag == "--robot" else [flag]
+    assert main(["run", PUSH_TREE, *args]) == 2
+    assert capsys.readouterr().err.strip().endswith(f"{flag}: only with --backend yumi")
