@@ -5,6 +5,7 @@ is sent."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -85,17 +86,30 @@ def test_controller_dying_mid_motion_ends_the_run_with_one_line_and_no_process_l
     assert not _children()
 
 
-def test_garbled_reply(capsys):
-    vc = _fault_vc(Fault("garble", 8))
+def test_garbled_reply_and_the_result_records_how_the_episode_ended(tmp_path, capsys):
+    vc = _fault_vc(Fault("garble", 14))  # the second push's 'above the start'
     try:
-        rc, err = _run(vc, capsys)
+        rc = main(
+            [
+                "run", PUSH_TREE, "--backend", "yumi", "--heap-size", "6", "--json",
+                "--robot", vc.robot_address, "--camera", vc.camera_address,
+                "--out", str(tmp_path / "out"),
+            ]
+        )  # fmt: skip
     finally:
         vc.shutdown()
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
     assert rc == 3 and len(err) == 1
     assert err[0].startswith(
         "bt-search: robot: garbled controller reply: the right arm answered MoveL"
     )
-    assert sum("MoveL" in line for line in vc.truth.log) == 1  # nothing sent after it
+    assert vc.truth.log[-1].startswith("right: MoveL")  # nothing sent after it
+    record = json.loads(cap.out)
+    assert record == json.loads((tmp_path / "out" / "result.json").read_text())
+    assert record["failure_mode"] == "robot_error" and record["robot_error"] == "ProtocolError"
+    assert record["failure_message"] == err[0].removeprefix("bt-search: robot: ")
+    assert record["n_actions"] == 1 and record["steps"][0]["outcome"] == "moved"
 
 
 def test_slow_reply_times_out(tmp_path, capsys):

@@ -1,6 +1,6 @@
 """The robot cell: calibration, bin, arms and tools, workspace, speed caps, timeouts.
 
-Read from a YAML cell file (``backends/yumi/cells/virtual.yaml`` documents every key and
+Read from a YAML cell file (``backends/yumi/virtual_cell.yaml`` documents every key and
 is the virtual controller's cell). SI units in the file and here; the wire protocol
 converts to millimetres. Frames: ``robot`` is the YuMi's base frame, ``world`` the bin's
 (origin at the centre of its inner floor), which observations and actions use.
@@ -19,8 +19,8 @@ import yaml
 from backends.yumi.errors import ConfigError
 from primitives.types import BinGeometry
 
-CELLS_DIR = Path(__file__).resolve().parent / "cells"
-VIRTUAL_CELL = CELLS_DIR / "virtual.yaml"
+HERE = Path(__file__).resolve().parent
+VIRTUAL_CELL = HERE / "virtual_cell.yaml"
 TOOLS = ("suction", "parallel_jaw")
 
 
@@ -173,4 +173,4 @@ def load_cell(path: str | Path | None = None) -> CellConfig:
     return cell
 
 
-__all__ = ["CELLS_DIR", "VIRTUAL_CELL", "ArmConfig", "CellConfig", "load_cell"]
+__all__ = ["VIRTUAL_CELL", "ArmConfig", "CellConfig", "load_cell"]

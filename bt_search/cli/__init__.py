@@ -22,7 +22,7 @@ from bt_search.cli.learning import add_learning_commands
 from bt_search.cli.replay import add_replay_commands
 from bt_search.cli.run import add_run_commands
 from bt_search.cli.trees import add_tree_commands
-from bt_search.cli.yumi import EXIT_ROBOT, add_yumi_commands
+from bt_search.cli.yumi import EXIT_ROBOT, add_yumi_commands, report_robot_error
 from bt_search.errors import SearchError, TreeError, UsageError
 
 __all__ = ["build_parser", "main"]
@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bt-search: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except RobotError as e:  # backends.yumi: unsafe motion, a controller or camera fault
+        report_robot_error(args, e)
         print(f"bt-search: robot: {e}", file=sys.stderr)
         return EXIT_ROBOT
     except KeyboardInterrupt:

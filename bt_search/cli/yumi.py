@@ -7,6 +7,7 @@ import argparse
 import signal
 import sys
 import time
+from pathlib import Path
 
 from bt_search.cli.common import heap_size_arg, int_arg, seed_arg
 from bt_search.errors import UsageError
@@ -32,7 +33,7 @@ def add_robot_options(run: argparse.ArgumentParser) -> None:
         "--robot-config",
         metavar="FILE",
         help="the cell file: calibration, bin, arms, workspace, speed caps "
-        "(default backends/yumi/cells/virtual.yaml)",
+        "(default backends/yumi/virtual_cell.yaml)",
     )
     g.add_argument(
         "--target-images", metavar="DIR", help="reference images of the target (*.png, *_mask.png)"
@@ -75,6 +76,38 @@ def robot_options(args: argparse.Namespace) -> dict:
     if args.dry_run and args.camera is None:
         raise UsageError("--dry-run still looks at the bin: give --camera SPEC")
     return opts
+
+
+def report_robot_error(args: argparse.Namespace, error: Exception) -> None:
+    """How a run that a robot fault ended went: the result (``--json`` on stdout,
+    ``--out DIR/result.json``) with ``failure_mode: robot_error``, the error's class and
+    line, and the steps done before it."""
+    if getattr(args, "command", None) != "run" or not (args.json or args.out):
+        return
+    import json
+
+    import py_trees
+
+    try:
+        steps = [s.to_json() for s in py_trees.blackboard.Blackboard.get("/episode").steps]
+    except (KeyError, AttributeError):
+        steps = []
+    record = {
+        "tree": str(args.file),
+        "backend": args.backend,
+        "success": False,
+        "failure_mode": "robot_error",
+        "robot_error": type(error).__name__,
+        "failure_message": str(error),
+        "n_actions": len(steps),
+        "steps": steps,
+    }
+    if args.json:
+        print(json.dumps(record), flush=True)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "result.json").write_text(json.dumps(record, indent=2) + "\n")
 
 
 def cmd_yumi_virtual(args: argparse.Namespace) -> int:
@@ -186,4 +219,10 @@ def add_yumi_commands(sub: argparse._SubParsersAction) -> None:
     v.set_defaults(func=cmd_yumi_virtual)
 
 
-__all__ = ["EXIT_ROBOT", "add_robot_options", "add_yumi_commands", "robot_options"]
+__all__ = [
+    "EXIT_ROBOT",
+    "add_robot_options",
+    "add_yumi_commands",
+    "report_robot_error",
+    "robot_options",
+]
