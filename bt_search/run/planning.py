@@ -8,7 +8,9 @@ same grasp only once per timestep.
 
 ``method="mesh"`` is the paper's simulation planner (precomputed grasps on the object's
 mesh, at its ground-truth pose, filtered for collisions against the observed heightmap);
-``method="image"`` (GQ-CNN on depth) belongs to the learned pipeline and is not built yet.
+``method="image"`` is the robot's planner: the GQ-CNN policies of
+``primitives.learned.gqcnn`` on the depth image, sampling inside the object's mask from
+:meth:`GraspPlanner.observe_masks` (the shipped checkpoints, loaded once per process).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bt_search.errors import PlannerUnavailableError
+from bt_search.errors import PlannerUnavailableError, SearchError
 from primitives.geometry import deproject_depth
 from primitives.grasp_database import GraspDatabase
 from primitives.grasp_parallel_jaw import ParallelJawSpec, plan_parallel_jaw
@@ -37,6 +39,27 @@ def resolve_planner(planner: str, obs: Observation) -> str:
     if planner == "auto":
         return "mesh" if obs.ground_truth is not None else "image"
     return planner
+
+
+_GQCNN_KINDS = {"parallel_jaw": "gqcnn-pj", "suction": "gqcnn-suction"}
+_GQCNN: dict[str, object] = {}
+
+
+def gqcnn_policy(policy: str):
+    """The shipped GQ-CNN of a grasp policy, loaded once per process (SearchError, one
+    line with the file's path, if its checkpoint is missing or corrupt)."""
+    if policy not in _GQCNN_KINDS:
+        raise ValueError(f"unknown grasp policy {policy!r}")
+    kind = _GQCNN_KINDS[policy]
+    if kind not in _GQCNN:
+        from primitives.learned.checkpoint import CheckpointError, default_path
+        from primitives.learned.gqcnn import load_gqcnn
+
+        try:
+            _GQCNN[kind] = load_gqcnn(default_path(kind), kind)
+        except CheckpointError as e:
+            raise SearchError(str(e)) from None
+    return _GQCNN[kind]
 
 
 class GraspPlanner:
@@ -64,6 +87,7 @@ class GraspPlanner:
         self._points: np.ndarray | None = None  # (H,W,3) world points of the depth image
         self._grasps: dict[tuple[int, str, str], tuple[Action | None, str]] = {}
         self._masks: dict[int, ObjectMask] = {}
+        self._depth_image = None  # the image planner's prepared depth (per observation)
 
     # -- per-observation memo -------------------------------------------------------
     def _for(self, obs: Observation) -> None:
@@ -73,6 +97,7 @@ class GraspPlanner:
             self._points = None
             self._grasps = {}
             self._masks = {}
+            self._depth_image = None
 
     def observe_masks(self, obs: Observation, masks: tuple[ObjectMask, ...]) -> None:
         """The segmentation of ``obs``: the image planner plans on these masks by id."""
@@ -128,10 +153,9 @@ class GraspPlanner:
         if key in self._grasps:
             return self._grasps[key]
         if method == "image":
-            raise PlannerUnavailableError(
-                "planner 'image' (GQ-CNN on depth) needs the learned grasp networks, which are "
-                "not part of this build; use planner: mesh on a simulated backend"
-            )
+            result = self._image_grasp(obs, object_id, policy, exclude)
+            self._grasps[key] = result
+            return result
         gt = obs.ground_truth
         if gt is None:
             raise PlannerUnavailableError(
@@ -166,6 +190,40 @@ class GraspPlanner:
             raise ValueError(f"unknown grasp policy {policy!r}")
         self.timers["planning"] += time.perf_counter() - t0
         self._grasps[key] = result
+        return result
+
+    def _image_grasp(
+        self,
+        obs: Observation,
+        object_id: int,
+        policy: str,
+        exclude: tuple[tuple[float, float, float], ...],
+    ) -> tuple[Action | None, str]:
+        """The GQ-CNN policy of ``policy`` on the object's mask in the depth image."""
+        try:
+            mask = self.mask(obs, object_id)
+        except KeyError:
+            raise PlannerUnavailableError(
+                f"planner 'image' needs the mask of object {object_id}: segment the "
+                "observation first"
+            ) from None
+        net = gqcnn_policy(policy)
+        t0 = time.perf_counter()
+        if self._depth_image is None:
+            from primitives.learned.gqcnn import DepthImage
+
+            self._depth_image = DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
+        result = net.plan(
+            self._depth_image,
+            obs.K,
+            obs.T_world_camera,
+            mask.mask,
+            object_id,
+            floor_z=obs.bin.floor_z,
+            seed=object_id,
+            exclude=np.asarray(exclude) if exclude else None,
+        )
+        self.timers["planning"] += time.perf_counter() - t0
         return result
 
     def best_grasp(

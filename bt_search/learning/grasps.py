@@ -1,0 +1,550 @@
+"""Grasp-quality data, training and evaluation: ``gqcnn-pj`` and ``gqcnn-suction``.
+
+**Data** (the Dex-Net 2.0/3.0 recipe in our simulator). Each seeded heap of the training
+split is observed twice: through the sensor model (the network's input) and exactly (the
+labeller's heightmap). On every visible object, grasps are sampled from the noisy image
+the way the policies sample them (antipodal mask-boundary pairs and CEM-like
+perturbations of them; suction points with depth normals), and each is matched to the
+object's mesh at its true pose:
+
+- parallel jaw: the jaw line (centre deprojected at the sampled depth, horizontal axis)
+  in the object frame is scored by the mesh planner's robust force closure
+  (:func:`primitives.grasp_parallel_jaw.robust_force_closure`), the object must lie
+  between the open jaws, and :func:`primitives.grasp_parallel_jaw.plan_parallel_jaw`
+  (one grasp, the jaw opening the image planned) must find it collision-free on the
+  exact heightmap;
+- suction: the approach ray from above the image point finds the contact on the mesh,
+  the cup must seal there (:func:`primitives.grasp_suction.suction_seal` with the cup
+  axis of the image normal), and :func:`primitives.grasp_suction.plan_suction` (one
+  grasp) must find the tool collision-free and give its robust wrench quality.
+
+The label is ``quality >= LABEL_THRESHOLD`` with the geometric checks passed. A data set
+holds both kinds (``pj_*`` and ``suction_*`` arrays: crops float16, scalars, labels,
+qualities, scene index).
+
+**Training**: the GQ-CNN of :mod:`primitives.learned.gqcnn` by Adam on a class-weighted
+cross entropy, with the crop's symmetries as augmentation, validated on 10% of the scenes.
+
+**Evaluation**: fresh test-split heaps labelled the same way (balanced accuracy and
+precision at 0.5 against the mesh labels), the time of a whole plan, and a reliability
+table from real rollouts: on each of the first ``ROLLOUT_SCENES`` heaps, for a few
+objects, the mesh planner (ground truth) and the image planner (the GQ-CNN on the noisy
+depth and the object's modal mask) each plan a grasp that the pybullet backend executes
+from the same reset heap; success = that object lifted out.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bt_search.learning import data as ds
+from primitives.geometry import RayMesh, invert_transform, transform_points, transform_vectors
+from primitives.grasp_parallel_jaw import (
+    ParallelJawGraspSet,
+    ParallelJawSpec,
+    jaw_contacts,
+    plan_parallel_jaw,
+    robust_force_closure,
+)
+from primitives.grasp_suction import SuctionGraspSet, plan_suction, suction_seal
+from primitives.learned import gqcnn as gq
+from primitives.types import SuctionSpec
+
+KIND_PREFIX = {"gqcnn-pj": "pj", "gqcnn-suction": "suction"}
+POLICY_OF = {"gqcnn-pj": "parallel_jaw", "gqcnn-suction": "suction"}
+LABEL_THRESHOLD = 0.5
+MIN_AREA = 60  # visible pixels of an object worth sampling on
+PER_OBJECT = {"pj": (36, 20), "suction": (20, 12)}  # (sampled, perturbed) per object
+PJ_NEGATIVE_KEEP = 0.4  # jaw negatives kept (positives are rare in heaps: collisions)
+SHARD_SCENES = 50
+EVAL_COUNT = 40
+ROLLOUT_SCENES = 20
+ROLLOUT_OBJECTS = 2
+BINS = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0000001)
+TRAIN = {"epochs": 12, "batch": 256, "lr": 2e-3, "weight_decay": 1e-4, "width": 16, "hidden": 128}
+
+
+# --------------------------------------------------------------------------------------
+# Labelling
+# --------------------------------------------------------------------------------------
+
+
+class Labeller:
+    """Mesh labels of image-sampled grasps (see the module docstring)."""
+
+    def __init__(self) -> None:
+        from bt_search.run.planning import GraspPlanner
+
+        self.pj = ParallelJawSpec()
+        self.suction = SuctionSpec()
+        self.planner = GraspPlanner()
+        self._rm: dict[str, RayMesh] = {}
+
+    def ray_mesh(self, mesh) -> RayMesh:
+        rm = self._rm.get(mesh.key)
+        if rm is None:
+            rm = self._rm[mesh.key] = RayMesh(mesh.vertices, mesh.faces)
+        return rm
+
+    def jaw(self, img, c: gq.JawCandidates, o, hm, seed: int) -> np.ndarray:
+        """(N,) quality of jaw candidates: robust force closure if the object fits between
+        the jaws and the gripper is collision-free, else 0."""
+        n = len(c)
+        if n == 0:
+            return np.zeros(0)
+        T = np.asarray(o.pose, dtype=float)
+        Ti = invert_transform(T)
+        C = transform_points(Ti, img.point(c.u, c.v, c.depth))
+        A = transform_vectors(Ti, img.image_dir_to_world(c.theta))
+        rm = self.ray_mesh(o.mesh)
+        contacts, normals, hit = jaw_contacts(rm, C, A)
+        t = np.einsum("mkj,mj->mk", contacts - C[:, None, :], A)
+        fit = hit & (np.abs(t).max(axis=1) <= c.opening / 2 - 0.001)
+        q = robust_force_closure(rm, C, A, self.pj, rng=np.random.default_rng(seed))
+        q = np.where(fit, q, 0.0)
+        for i in np.flatnonzero(q > 0):
+            one = ParallelJawGraspSet(
+                C[i : i + 1],
+                A[i : i + 1],
+                np.array([c.opening[i] - self.pj.clearance]),
+                contacts[i : i + 1],
+                normals[i : i + 1],
+                q[i : i + 1],
+            )
+            g, _ = plan_parallel_jaw(one, T, hm, o.id, spec=self.pj)
+            if g is None:
+                q[i] = 0.0
+        return q
+
+    def suction_quality(self, c: gq.SuctionCandidates, o, hm, seed: int) -> np.ndarray:
+        """(N,) robust suction quality of suction candidates where the cup meets this
+        object near the image point, seals and the tool is collision-free, else 0."""
+        n = len(c)
+        if n == 0:
+            return np.zeros(0)
+        T = np.asarray(o.pose, dtype=float)
+        Ti = invert_transform(T)
+        P = transform_points(Ti, c.points)
+        A = transform_vectors(Ti, c.approach)
+        rm = self.ray_mesh(o.mesh)
+        start = P - 0.05 * A
+        t, _ = rm.first_hit(start, A)
+        met = np.isfinite(t) & (np.abs(t - 0.05) <= 0.01)
+        Pc = start + np.where(met, t, 0.0)[:, None] * A
+        N = -A
+        sealed, planarity = suction_seal(rm, Pc, N, self.suction)
+        q = np.zeros(n)
+        for i in np.flatnonzero(met & sealed):
+            one = SuctionGraspSet(Pc[i : i + 1], N[i : i + 1], planarity[i : i + 1])
+            g, _ = plan_suction(one, T, o.mass, hm, o.id, spec=self.suction, seed=seed + i)
+            if g is not None:
+                q[i] = g.quality
+        return q
+
+
+def _perturbed(img, geom, base, n: int, rng):
+    """CEM-like perturbations of sampled candidates (what the policy scores later)."""
+    if len(base) == 0 or n <= 0:
+        return base.take(np.zeros(0, dtype=np.intp))
+    pick = rng.integers(0, len(base), size=n)
+    perturb = gq.perturb_jaws if isinstance(base, gq.JawCandidates) else gq.perturb_suction
+    return perturb(img, geom, base, pick, rng, gq.CEMSettings())
+
+
+def scene_samples(
+    b,
+    obs,
+    index: int,
+    seed: int,
+    labeller: Labeller,
+    per_object=PER_OBJECT,
+    negative_keep: float = PJ_NEGATIVE_KEEP,
+    exact=None,
+) -> dict[str, list[np.ndarray]]:
+    """Labelled crops of one scene: ``{name: [array per object]}`` for both kinds (jaw
+    negatives thinned to ``negative_keep``). ``exact``: the noise-free observation of
+    the same state (rendered if not given)."""
+    exact = exact if exact is not None else b.observe_with_truth(noisy=False)
+    hm = labeller.planner.heightmap(exact)
+    img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
+    out: dict[str, list[np.ndarray]] = {}
+
+    def add(prefix, crops, scal, q, oid):
+        out.setdefault(f"{prefix}_crops", []).append(crops.astype(np.float16))
+        out.setdefault(f"{prefix}_scalars", []).append(scal.astype(np.float32))
+        out.setdefault(f"{prefix}_quality", []).append(q.astype(np.float32))
+        out.setdefault(f"{prefix}_label", []).append((q >= LABEL_THRESHOLD).astype(np.uint8))
+        out.setdefault(f"{prefix}_scene", []).append(np.full(len(q), index, np.int32))
+        out.setdefault(f"{prefix}_object", []).append(np.full(len(q), oid, np.int32))
+
+    for o in obs.ground_truth.objects:
+        if int(o.modal.sum()) < MIN_AREA:
+            continue
+        rng = np.random.default_rng([int(seed), int(index), int(o.id), 0x64A5])
+        geom = gq.MaskGeometry(o.modal)
+        n_s, n_p = per_object["pj"]
+        jaws = gq.sample_jaw_candidates(img, geom, n_s, rng)
+        jaws = gq.JawCandidates.concat([jaws, _perturbed(img, geom, jaws, n_p, rng)])
+        if len(jaws):
+            q = labeller.jaw(img, jaws, o, hm, seed=int(rng.integers(2**31)))
+            keep = (q >= LABEL_THRESHOLD) | (rng.random(len(q)) < negative_keep)
+            jaws, q = jaws.take(np.flatnonzero(keep)), q[keep]
+            crops, scal = gq.jaw_inputs(img, jaws)
+            add("pj", crops, scal, q, o.id)
+        n_s, n_p = per_object["suction"]
+        cups = gq.sample_suction_candidates(img, geom, n_s, rng)
+        cups = gq.SuctionCandidates.concat([cups, _perturbed(img, geom, cups, n_p, rng)])
+        if len(cups):
+            q = labeller.suction_quality(cups, o, hm, seed=int(rng.integers(2**31)))
+            crops, scal = gq.suction_inputs(img, cups)
+            add("suction", crops, scal, q, o.id)
+    return out
+
+
+def _empty(prefix: str) -> dict[str, np.ndarray]:
+    s = gq.N_SCALARS["gqcnn-pj" if prefix == "pj" else "gqcnn-suction"]
+    return {
+        f"{prefix}_crops": np.zeros((0, gq.CROP, gq.CROP), np.float16),
+        f"{prefix}_scalars": np.zeros((0, s), np.float32),
+        f"{prefix}_quality": np.zeros(0, np.float32),
+        f"{prefix}_label": np.zeros(0, np.uint8),
+        f"{prefix}_scene": np.zeros(0, np.int32),
+        f"{prefix}_object": np.zeros(0, np.int32),
+    }
+
+
+def _collect(parts: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    arrays = {**_empty("pj"), **_empty("suction")}
+    for k, v in parts.items():
+        if v:
+            arrays[k] = np.concatenate(v)
+    return arrays
+
+
+def generate(count: int, seed: int, split: str, on_shard=None) -> dict[str, np.ndarray]:
+    """Labelled samples of ``count`` seeded scenes of ``split`` (both kinds); with
+    ``on_shard(index, arrays)`` they are handed over every ``SHARD_SCENES`` scenes
+    instead of returned."""
+    labeller = Labeller()
+    parts: dict[str, list[np.ndarray]] = {}
+    shard = 0
+    for i, b, obs in ds.scenes(count, seed, split):
+        for k, v in scene_samples(b, obs, i, seed, labeller).items():
+            parts.setdefault(k, []).extend(v)
+        if on_shard is not None and ((i + 1) % SHARD_SCENES == 0 or i + 1 == count):
+            on_shard(shard, _collect(parts))
+            shard += 1
+            parts = {}
+    return _collect(parts)
+
+
+def make_data(out: Path, count: int, seed: int, split: str) -> dict:
+    """``bt-search data grasps``: labelled crops of both kinds in shards under ``out``."""
+    t0 = time.perf_counter()
+    totals = {"pj": [0, 0], "suction": [0, 0]}
+
+    def write(index, arrays):
+        ds.write_shard(out, index, arrays)
+        for p in totals:
+            totals[p][0] += len(arrays[f"{p}_label"])
+            totals[p][1] += int(arrays[f"{p}_label"].sum())
+
+    out.mkdir(parents=True, exist_ok=True)
+    generate(count, seed, split, on_shard=write)
+    summary = {
+        "pj_samples": totals["pj"][0],
+        "pj_positive": totals["pj"][1],
+        "suction_samples": totals["suction"][0],
+        "suction_positive": totals["suction"][1],
+        "label_threshold": LABEL_THRESHOLD,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    ds.write_meta(out, "grasps", count, seed, split, **summary)
+    return {"out": str(out), **summary}
+
+
+# --------------------------------------------------------------------------------------
+# Training
+# --------------------------------------------------------------------------------------
+
+
+def _augment(crops, kind: str, rng: np.random.Generator):
+    """Random symmetric flips of a batch (the jaw crop: both axes; suction: y only)."""
+    import torch
+
+    b = crops.shape[0]
+    fy = torch.from_numpy(rng.random(b) < 0.5)
+    crops = torch.where(fy[:, None, None, None], crops.flip(2), crops)
+    if kind == "gqcnn-pj":
+        fx = torch.from_numpy(rng.random(b) < 0.5)
+        crops = torch.where(fx[:, None, None, None], crops.flip(3), crops)
+    return crops
+
+
+def fit(
+    kind: str,
+    arrays: dict[str, np.ndarray],
+    epochs: int,
+    device: str = "cpu",
+    seed: int = 0,
+    threads: int | None = 2,
+    settings: dict | None = None,
+    log=None,
+):
+    """Train a GQ-CNN on ``arrays`` (a data set's arrays); returns (net, config, metrics)."""
+    import torch
+
+    cfg = {**TRAIN, **(settings or {})}
+    p = KIND_PREFIX[kind]
+    dev = ds.torch_setup(seed, device, threads)
+    X = np.asarray(arrays[f"{p}_crops"], dtype=np.float32)
+    S = np.asarray(arrays[f"{p}_scalars"], dtype=np.float32)
+    Y = np.asarray(arrays[f"{p}_label"], dtype=np.int64)
+    scene = np.asarray(arrays[f"{p}_scene"])
+    if len(Y) == 0:
+        from bt_search.errors import UsageError
+
+        raise UsageError(f"the data set has no {p} samples")
+    scenes = np.unique(scene)
+    rng = np.random.default_rng(seed)
+    val_scenes = (
+        rng.choice(scenes, size=max(1, len(scenes) // 10), replace=False)
+        if len(scenes) > 1
+        else scenes[:0]
+    )
+    val = np.isin(scene, val_scenes)
+    tr = np.flatnonzero(~val)
+    va = np.flatnonzero(val)
+    pos = max(1, int(Y[tr].sum()))
+    neg = max(1, len(tr) - int(Y[tr].sum()))
+    weight = torch.tensor([len(tr) / (2 * neg), len(tr) / (2 * pos)], dtype=torch.float32)
+    config = {"width": int(cfg["width"]), "hidden": int(cfg["hidden"])}
+    net = gq.make_network(kind, **config).to(dev)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    steps = max(1, epochs * math.ceil(len(tr) / cfg["batch"]))
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg["lr"], total_steps=steps)
+    lossf = torch.nn.CrossEntropyLoss(weight=weight.to(dev))
+    Xt, St, Yt = torch.from_numpy(X), torch.from_numpy(S), torch.from_numpy(Y)
+    history = []
+    t0 = time.perf_counter()
+    for ep in range(int(epochs)):
+        net.train()
+        order = rng.permutation(tr)
+        total, seen = 0.0, 0
+        for k in range(0, len(order), cfg["batch"]):
+            idx = torch.from_numpy(order[k : k + cfg["batch"]])
+            x = _augment(Xt[idx][:, None], kind, rng).to(dev)
+            s, y = St[idx].to(dev), Yt[idx].to(dev)
+            loss = lossf(net(x, s), y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss) * len(idx)
+            seen += len(idx)
+        row = {"epoch": ep + 1, "train_loss": total / max(seen, 1)}
+        if len(va):
+            pv = predict(net, X[va], S[va], dev)
+            row.update(classification(pv, Y[va]))
+        row["seconds"] = round(time.perf_counter() - t0, 1)
+        history.append(row)
+        if log is not None:
+            log(json.dumps(row))
+    net.eval()
+    metrics = {
+        "train_samples": len(tr),
+        "val_samples": len(va),
+        "train_positive_fraction": round(pos / len(tr), 4),
+        "train_seconds": round(time.perf_counter() - t0, 1),
+        "history": history,
+    }
+    return net.cpu(), config, metrics
+
+
+def predict(net, X, S, device="cpu", batch: int = 4096) -> np.ndarray:
+    import torch
+
+    net.eval()
+    out = []
+    with torch.no_grad():
+        for k in range(0, len(X), batch):
+            x = torch.from_numpy(np.asarray(X[k : k + batch], np.float32)[:, None]).to(device)
+            s = torch.from_numpy(np.asarray(S[k : k + batch], np.float32)).to(device)
+            out.append(torch.softmax(net(x, s), dim=1)[:, 1].cpu().numpy())
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def classification(p: np.ndarray, y: np.ndarray, threshold: float = 0.5) -> dict:
+    """Balanced accuracy, precision and recall at ``threshold``, and ROC AUC."""
+    y = np.asarray(y).astype(bool)
+    hat = np.asarray(p) >= threshold
+    tpr = float((hat & y).sum() / max(1, y.sum()))
+    tnr = float((~hat & ~y).sum() / max(1, (~y).sum()))
+    prec = float((hat & y).sum() / hat.sum()) if hat.any() else float("nan")
+    return {
+        "balanced_accuracy": round((tpr + tnr) / 2, 4),
+        "precision_at_0.5": round(prec, 4),
+        "recall_at_0.5": round(tpr, 4),
+        "auc": round(_auc(np.asarray(p), y), 4),
+    }
+
+
+def _auc(p: np.ndarray, y: np.ndarray) -> float:
+    n1, n0 = int(y.sum()), int((~y).sum())
+    if n1 == 0 or n0 == 0:
+        return float("nan")
+    order = np.argsort(p, kind="stable")
+    ranks = np.empty(len(p))
+    # average ranks over ties
+    sp = p[order]
+    i = 0
+    while i < len(sp):
+        j = i
+        while j + 1 < len(sp) and sp[j + 1] == sp[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    return float((ranks[y].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict:
+    """``bt-search train gqcnn-pj|gqcnn-suction``: fit on a grasps data set, save ``out``."""
+    import sys
+
+    from primitives.learned.checkpoint import save
+
+    meta = ds.read_meta(data, "grasps")
+    arrays = ds.read_shards(data)
+    ep = int(epochs) if epochs else TRAIN["epochs"]
+    net, config, metrics = fit(
+        kind, arrays, ep, device, seed, threads=2, log=lambda s: print(s, file=sys.stderr)
+    )
+    last = metrics["history"][-1] if metrics["history"] else {}
+    save(
+        out,
+        kind,
+        config,
+        net.state_dict(),
+        {
+            "command": " ".join(["bt-search", *sys.argv[1:]]),
+            "data": {k: meta.get(k) for k in ("count", "seed", "split", "command")},
+            "epochs": ep,
+            "label_threshold": LABEL_THRESHOLD,
+            "metrics": {k: v for k, v in metrics.items() if k != "history"} | last,
+            "environment": meta.get("environment"),
+        },
+    )
+    return {k: v for k, v in metrics.items() if k != "history"} | {
+        k: v for k, v in last.items() if k not in ("epoch", "seconds")
+    }
+
+
+# --------------------------------------------------------------------------------------
+# Evaluation
+# --------------------------------------------------------------------------------------
+
+
+def rollout(b, action) -> bool:
+    """Execute ``action`` from the backend's heap as it was reset; whether its object was
+    lifted out."""
+    b.reset(b.heap)
+    b.start(action)
+    r = b.poll()
+    return r is not None and r.lifted is not None and r.lifted == action.object_id
+
+
+def reliability(rows: list[tuple[float, bool]]) -> list[dict]:
+    """Success rate per predicted-quality bin: ``[{"bin", "n", "success_rate",
+    "mean_quality"}]`` (bins of BINS; empty bins kept with n = 0)."""
+    out = []
+    q = np.array([r[0] for r in rows], dtype=float)
+    s = np.array([r[1] for r in rows], dtype=bool)
+    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+        m = (q >= lo) & (q < hi)
+        out.append(
+            {
+                "bin": f"[{lo:.2f}, {min(hi, 1.0):.2f}{']' if hi > 1 else ')'}",
+                "n": int(m.sum()),
+                "success_rate": round(float(s[m].mean()), 3) if m.any() else None,
+                "mean_quality": round(float(q[m].mean()), 3) if m.any() else None,
+            }
+        )
+    return out
+
+
+def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -> dict:
+    """``bt-search eval gqcnn-pj|gqcnn-suction`` on fresh test-split heaps."""
+    import torch
+
+    from bt_search.run.planning import GraspPlanner
+    from primitives.learned.checkpoint import default_path
+
+    torch.set_num_threads(1)
+    count = int(count) if count else EVAL_COUNT
+    path = Path(checkpoint) if checkpoint else default_path(kind)
+    policy = gq.load_gqcnn(path, kind)
+    prefix = KIND_PREFIX[kind]
+    labeller = Labeller()
+    parts: dict[str, list[np.ndarray]] = {}
+    times: list[float] = []
+    rows: dict[str, list[tuple[float, bool]]] = {"mesh": [], "image": []}
+    rollout_outcomes = {"mesh": [0, 0], "image": [0, 0]}
+    for i, b, obs in ds.scenes(count, seed, "test"):
+        exact = b.observe_with_truth(noisy=False)
+        samples = scene_samples(b, obs, i, seed, labeller, negative_keep=1.0, exact=exact)
+        for k, v in samples.items():
+            if k.startswith(prefix + "_"):
+                parts.setdefault(k, []).extend(v)
+        # plans on the visible objects (timed), and rollouts on a few of them
+        gt = obs.ground_truth
+        visible = sorted(
+            (o for o in gt.objects if int(o.modal.sum()) >= 200),
+            key=lambda o: -int(o.modal.sum()),
+        )
+        mesh_planner = GraspPlanner()
+        for n_obj, o in enumerate(visible):
+            t0 = time.perf_counter()
+            img_g, _ = policy.plan(
+                obs.depth, obs.K, obs.T_world_camera, o.modal, o.id, obs.bin.floor_z, seed=i
+            )
+            times.append(time.perf_counter() - t0)
+            if i >= ROLLOUT_SCENES or n_obj >= ROLLOUT_OBJECTS:
+                continue
+            mesh_g, _ = mesh_planner.grasp(exact, o.id, POLICY_OF[kind], "mesh")
+            for name, g in (("mesh", mesh_g), ("image", img_g)):
+                if g is None:
+                    continue
+                ok = rollout(b, g)
+                rows[name].append((float(g.quality), ok))
+                rollout_outcomes[name][0] += 1
+                rollout_outcomes[name][1] += int(ok)
+            b.reset(b.heap)
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    y = arrays.get(f"{prefix}_label", np.zeros(0))
+    X = arrays.get(f"{prefix}_crops", np.zeros((0, gq.CROP, gq.CROP)))
+    S = arrays.get(f"{prefix}_scalars", np.zeros((0, gq.N_SCALARS[kind])))
+    p = predict(policy.net, X, S)
+    metrics = classification(p, y)
+    return {
+        "balanced_accuracy": metrics["balanced_accuracy"],
+        "precision_at_0.5": metrics["precision_at_0.5"],
+        "seconds_per_plan": round(float(np.median(times)), 4) if times else None,
+        "recall_at_0.5": metrics["recall_at_0.5"],
+        "auc": metrics["auc"],
+        "test_samples": int(len(y)),
+        "test_positive_fraction": round(float(np.mean(y)), 4) if len(y) else None,
+        "seconds_per_plan_p90": round(float(np.percentile(times, 90)), 4) if times else None,
+        "scenes": count,
+        "seed": seed,
+        "checkpoint": str(path),
+        "rollouts": {
+            name: {"n": v[0], "success_rate": round(v[1] / v[0], 3) if v[0] else None}
+            for name, v in rollout_outcomes.items()
+        },
+        "reliability": {name: reliability(r) for name, r in rows.items()},
+    }
