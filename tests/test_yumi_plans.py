@@ -5,6 +5,7 @@ poses, and the cell file's errors."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -47,6 +48,9 @@ def test_wire_format_units_rounding_and_signs():
         "2 123.5 0.0 0.0 0.000000 0.000000 0.000000 1.000000 50 30 #"
     )
     assert protocol.gripper_move(0.0315) == "3 31.5 #"
+    # every request fits a RAPID string (80 characters), the longest MoveL included
+    longest = protocol.movel((-1.2345,) * 3, (0.1, -0.7, -0.5, -0.5), 1.5, 540)
+    assert len(longest) == 75
     assert protocol.vacuum(True) == "5 1 #" and protocol.vacuum(False) == "5 0 #"
     req = protocol.parse_request(text)
     assert req.code == protocol.MOVEL and req.args[:3] == (100.0, 0.0, 250.0)
@@ -189,3 +193,24 @@ def test_cell_file_errors_are_one_line(tmp_path):
         load_cell(f)
     with pytest.raises(ConfigError, match="cannot read"):
         load_cell(tmp_path / "none.yaml")
+
+
+@pytest.mark.parametrize(
+    "name", ["random", "largest_first", "preempted_random", "largest_first_push",
+             "preempted_random_push"],
+)  # fmt: skip
+def test_robot_trees_carry_the_papers_physical_thresholds(name):
+    from bt_search.language.loader import load_tree
+
+    root = Path(__file__).resolve().parent.parent / "trees"
+    robot, sim = load_tree(root / "yumi" / f"{name}.yaml"), load_tree(root / f"{name}.yaml")
+    grasps = [b for b in robot.root.iterate() if getattr(b, "leaf_name", None) == "plan_grasp"]
+    assert grasps
+    for leaf in grasps:
+        target = leaf.args["target_threshold"]
+        target = leaf.args["threshold"] if target is None else target
+        assert target == 0.10
+        assert leaf.args["threshold"] == (0.50 if name.endswith("_push") else 0.10)
+    # the same policy as the simulation's tree: only the thresholds differ
+    names = [getattr(b, "leaf_name", type(b).__name__) for b in robot.root.iterate()]
+    assert names == [getattr(b, "leaf_name", type(b).__name__) for b in sim.root.iterate()]
