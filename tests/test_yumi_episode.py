@@ -181,3 +181,17 @@ def test_virtual_controller_refuses_what_a_controller_would(vc):
     assert np.allclose(pose[:3], (250.0, 300.0, 300.0))
     with pytest.raises(RefusedError, match="no suction cup"):
         link("right").request(protocol.vacuum(True), 2.0)
+
+
+def test_yumi_is_a_registered_backend_that_knows_no_truth():
+    from backends import available_backends, get_backend
+    from backends.base import Backend
+
+    assert available_backends()["yumi"] == "backends.yumi:YumiBackend"
+    b = get_backend("yumi")  # bench-style: constructible by name alone; connects on reset
+    try:
+        assert isinstance(b, Backend) and b.name == "yumi" and b.client is None
+        s = b.status()
+        assert (s.target_extracted, s.target_in_bin, s.objects_in_bin) == (False, None, None)
+    finally:
+        b.close()
