@@ -85,7 +85,8 @@ def test_whole_episode_of_an_image_only_tree_against_the_virtual_controller(
             tree, backend, RobotHeap(6), 0, planner=TopSuctionPlanner(cache_dir=grasp_cache)
         )
         obs = backend.observe()
-        sent = [r for link in backend.client.links.values() for r in link.sent]
+        links = backend.client.links
+        sent = [r for link in links.values() for r in link.sent]
     finally:
         backend.close()
     assert obs.ground_truth is None and len(obs.target_views) == 5
@@ -179,6 +180,8 @@ def test_virtual_controller_refuses_what_a_controller_would(vc):
     assert again.request(reach, 2.0).status == protocol.DONE
     pose = again.request(protocol.encode_request(protocol.GET_POSE), 2.0).numbers()
     assert np.allclose(pose[:3], (250.0, 300.0, 300.0))
+    with pytest.raises(RefusedError, match="speed 300 mm/s"):
+        link().request(protocol.movel((0.25, 0.30, 0.30), (0, 1, 0, 0), 0.3, 90), 2.0)
     with pytest.raises(RefusedError, match="no suction cup"):
         link("right").request(protocol.vacuum(True), 2.0)
 

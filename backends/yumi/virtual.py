@@ -49,7 +49,8 @@ from backends.yumi.plans import TIP_DEPTH, _quat_matrix
 from primitives.geometry import matrix_to_quat
 from primitives.types import ParallelJawGrasp, Push, SuctionGrasp
 
-MAX_SPEED = 1.5  # m/s, IRB 14000's maximum TCP speed
+MAX_SPEED = 0.25  # m/s and deg/s: the RAPID module's own caps (BTS_MAX_TCP, BTS_MAX_ORI)
+MAX_ROT_SPEED = 180.0
 FAULT_KINDS = ("die", "garble", "slow", "camera-gone")
 
 
@@ -423,7 +424,7 @@ class VirtualController:
         if abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
             return protocol.REFUSED, "parse error: the orientation is not a unit quaternion"
         v = a[7] / 1000.0
-        if not 0 < v <= MAX_SPEED or not 0 < a[8] <= 540:
+        if not 0 < v <= MAX_SPEED + 1e-9 or not 0 < a[8] <= MAX_ROT_SPEED:
             return protocol.REFUSED, f"speed {a[7]:.0f} mm/s {a[8]:.0f} deg/s out of range"
         R = _quat_matrix(tuple(q / np.linalg.norm(q)))
         flange = target - arm.cfg.tool_length * R[:, 2]

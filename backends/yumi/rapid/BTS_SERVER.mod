@@ -46,7 +46,8 @@ MODULE BTS_SERVER
         ENDWHILE
     ERROR
         IF ERRNO = ERR_SOCK_CLOSED OR ERRNO = ERR_SOCK_TIMEOUT THEN
-            ! the client went away: stop the arm where it is, wait for the next one
+            ! the client went away (noticed at the next read or reply: a move under way
+            ! has completed): clear the path and wait for the next client
             StopMove;
             ClearPath;
             StartMove;
