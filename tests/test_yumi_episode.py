@@ -198,3 +198,29 @@ def test_yumi_is_a_registered_backend_that_knows_no_truth():
         assert (s.target_extracted, s.target_in_bin, s.objects_in_bin) == (False, None, None)
     finally:
         b.close()
+
+
+def test_a_collision_stop_retracts_along_the_plan(vc):
+    """Suction 1 cm inside the highest object: the suction rollout's tool check collides,
+    the controller answers status 2, the arm retracts, releases and goes home."""
+    w = vc.sim.world
+    oid = max(w.bodies, key=lambda o: w.vertices_world(o)[:, 2].max())
+    v = w.vertices_world(oid)
+    top = v[np.argmax(v[:, 2])]
+    backend = YumiBackend(robot=vc.robot_address, camera=vc.camera_address)
+    try:
+        backend.reset(RobotHeap(6))
+        backend.start(SuctionGrasp(0, (top[0], top[1], top[2] - 0.01), (0.0, 0.0, -1.0), 0.9))
+        result = None
+        while result is None:
+            result = backend.poll()
+        sent = backend.client.links["left"].sent
+    finally:
+        backend.close()
+    assert result.outcome == "collision" and result.lifted is None
+    assert result.message.startswith("motion supervision: suction tool hits object")
+    # vacuum on -> status 2; where it stopped; back to the pre-grasp, vacuum off, home
+    i = sent.index("5 1 #")
+    assert sent[i + 1] == "1 #" and sent[i + 2] == sent[3]  # 3: the plan's pre-grasp
+    assert sent[i + 3 :] == ["5 0 #", sent[-1]] and sent[-1].startswith("2 220.0 380.0 360.0")
+    assert oid in w.bodies and not vc.truth.dropped  # nothing was lifted

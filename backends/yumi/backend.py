@@ -20,6 +20,7 @@ extracted the target. ``target_in_bin`` and ``objects_in_bin`` are None (unknown
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
@@ -315,13 +316,18 @@ class YumiBackend:
                         "nothing more is sent"
                     )
                 outcome, message = "collision", reply.payload
-                # retract along the plan: straight back to its first pose, release, home
-                first = next(s for s in plan.steps if isinstance(s, Move))
-                steps = (
-                    steps[: i + 1]
-                    + [first]
-                    + [s for s in plan.steps if s.label in ("release", "home")]
+                # where the arm stopped; then retract along the plan (straight back to its
+                # first pose, release, home), checked from there like any plan
+                pose = link.request(
+                    protocol.encode_request(protocol.GET_POSE), self.cell.timeouts["reply"]
                 )
+                self.tcp[plan.arm] = np.asarray(pose.numbers()[:3], dtype=float) / 1000.0
+                first = next(s for s in plan.steps if isinstance(s, Move))
+                back = [first] + [s for s in plan.steps if s.label in ("release", "home")]
+                check_plan(
+                    dataclasses.replace(plan, steps=tuple(back)), self.cell, self.tcp[plan.arm]
+                )
+                steps = steps[: i + 1] + back
             elif isinstance(step, CheckHold):
                 held = reply.numbers()[:1] == (1.0,)
                 if not held:
