@@ -175,3 +175,13 @@ def test_robot_options_need_the_yumi_backend(flag, capsys):
     args = [flag, "127.0.0.1"] if flag == "--robot" else [flag]
     assert main(["run", PUSH_TREE, *args]) == 2
     assert capsys.readouterr().err.strip().endswith(f"{flag}: only with --backend yumi")
+
+
+def test_bad_robot_address_and_missing_options_are_usage_errors(capsys):
+    rc = main(["run", PUSH_TREE, "--backend", "yumi", "--robot", "127.0.0.1:abc", "--camera",
+               "virtual:127.0.0.1:1"])  # fmt: skip
+    assert rc == 2 and "the port must be a number" in capsys.readouterr().err
+    assert main(["run", PUSH_TREE, "--backend", "yumi"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "bt-search: error: --backend yumi needs --robot HOST[:PORT] and --camera SPEC"
+    )
