@@ -213,7 +213,7 @@ def plan_action(action: Action, cell: CellConfig) -> MotionPlan:
             note = f"raised {raise_by * 1000:.1f} mm to the least height over the floor"
         R = _symmetric_x(_rot_to_robot(cell, _tool_rotation(axis, app)))
         b = _Builder(cell, arm, R)
-        b.add(Gripper(min(action.width, cell.max_opening + 1.0), "open"))
+        b.add(Gripper(action.width, "open"))  # an opening beyond the jaws: check_plan refuses
         b.move(c + up * m["pregrasp_height"], "travel", "pre-grasp")
         b.move(c, "approach", "approach")
         b.add(Grip(cell.grip_force, "close"))
@@ -224,8 +224,6 @@ def plan_action(action: Action, cell: CellConfig) -> MotionPlan:
         b.add(Gripper(cell.max_opening, "release"))
         b.move(None, "travel", "home", robot=arm.home)
         tool = "parallel_jaw"
-        # the plan's width is the action's: an opening beyond the jaws is refused by the check
-        b.steps[0] = Gripper(action.width, "open")
     elif isinstance(action, SuctionGrasp):
         arm = cell.arm_for("suction")
         app = normalize(np.asarray(action.approach, dtype=float))

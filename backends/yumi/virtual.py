@@ -539,12 +539,4 @@ class VirtualController:
             self.truth.log.append(f"object {oid} dropped in the drop bin")
 
 
-def serve_forever(vc: VirtualController) -> None:  # pragma: no cover - the CLI's loop
-    try:
-        while not vc.dead:
-            time.sleep(0.2)
-    finally:
-        vc.shutdown()
-
-
-__all__ = ["FAULT_KINDS", "Fault", "Truth", "VirtualController", "serve_forever"]
+__all__ = ["FAULT_KINDS", "Fault", "Truth", "VirtualController"]
