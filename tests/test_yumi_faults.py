@@ -26,9 +26,9 @@ BT_SEARCH = str(Path(sys.executable).parent / "bt-search")
 # 7 GripperMove, 8 MoveL above the start, 9 MoveL descend, 10 MoveL push, ...
 
 
-def _children() -> list[int]:
-    """Pids of this process's live children."""
-    me, kids = os.getpid(), []
+def _children(*parents: int) -> list[int]:
+    """Pids of the live children of ``parents``."""
+    kids = []
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
@@ -36,7 +36,7 @@ def _children() -> list[int]:
             except OSError:
                 continue
             fields = stat.rsplit(")", 1)[1].split()
-            if int(fields[1]) == me and fields[0] != "Z":
+            if int(fields[1]) in parents and fields[0] != "Z":
                 kids.append(int(d.name))
     return kids
 
@@ -64,26 +64,31 @@ def test_controller_dying_mid_motion_ends_the_run_with_one_line_and_no_process_l
          "--time-scale", "0", "--fault", "die@9"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
     )  # fmt: skip
+    run = None
     try:
         args = vc.stdout.readline().split()
         assert args[0] == "--robot", vc.stderr.read()
-        run = subprocess.run(
+        run = subprocess.Popen(
             [BT_SEARCH, "run", PUSH_TREE, "--backend", "yumi", "--heap-size", "6", *args],
-            capture_output=True, text=True, timeout=60, env=env, cwd=ROOT,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
         )  # fmt: skip
+        _, run_err = run.communicate(timeout=60)
         vc_rc = vc.wait(timeout=10)
     finally:
-        if vc.poll() is None:
-            vc.kill()
-            vc.wait()
-    lines = run.stderr.strip().splitlines()
-    assert run.returncode == 3, run.stderr
+        for proc in (vc, run):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    lines = run_err.strip().splitlines()
+    assert run.returncode == 3, run_err
     assert len(lines) == 1 and lines[0].startswith(
         "bt-search: robot: controller connection lost: the right arm (127.0.0.1:"
-    ), run.stderr
+    ), run_err
     assert "during MoveL" in lines[0] and "nothing more is sent" in lines[0]
     assert vc_rc == 70 and "dying mid-motion" in vc.stderr.read()
-    assert not _children()
+    # both ended by themselves (the kill above is only for a failing test), none left behind
+    assert not _children(vc.pid, run.pid)
+    assert not {vc.pid, run.pid} & set(_children(os.getpid()))
 
 
 def test_garbled_reply_and_the_result_records_how_the_episode_ended(tmp_path, capsys):
