@@ -49,7 +49,8 @@ def _top_world(pb: PybulletBackend, object_id: int) -> np.ndarray:
 
 
 def test_registry_finds_pybullet_and_suggests_names() -> None:
-    with pytest.raises(ValueError, match=r"unknown backend 'pybulet' \(known: pybullet\)") as e:
+    known = r"\(known: pybullet, yumi\)"
+    with pytest.raises(ValueError, match=r"unknown backend 'pybulet' " + known) as e:
         get_backend("pybulet")
     assert "did you mean 'pybullet'" in str(e.value)
     b = get_backend("pybullet", width=160, height=120)

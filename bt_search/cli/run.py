@@ -345,7 +345,7 @@ def add_run_commands(sub: argparse._SubParsersAction) -> None:
     run.add_argument(
         "--host",
         default="127.0.0.1",
-        help="the page supervisor's address (not 127.0.0.1: every choice needs the token "
+        help="the live page's address (not 127.0.0.1: every request needs the token "
         "printed with the URL)",
     )
     run.set_defaults(func=cmd_run)
