@@ -10,7 +10,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import py_trees
 import pytest
 
 from backends.yumi import protocol
@@ -51,13 +50,6 @@ class TopSuctionPlanner(GraspPlanner):
         return SuctionGrasp(object_id, point, (0.0, 0.0, -1.0), min(1.0, len(top) / 200)), ""
 
 
-def _target():
-    try:
-        return py_trees.blackboard.Blackboard.get("/target_id")
-    except KeyError:
-        return None
-
-
 @pytest.fixture()
 def vc():
     v = VirtualController(heap_size=6, seed=3).start()
@@ -77,7 +69,6 @@ def test_whole_episode_of_an_image_only_tree_against_the_virtual_controller(
         robot=vc.robot_address,
         camera=vc.camera_address,
         target_images=tmp_path / "target",
-        target_source=_target,
     )
     tree = load_tree(TREES / "yumi_image.yaml")
     try:

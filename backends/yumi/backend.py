@@ -13,9 +13,9 @@ What a robot can know of an action: a grasp ``lifted`` when the arm still holds 
 (vacuum switch, jaws not closed) after the lift and over the drop bin, ``nothing`` when it
 held nothing after the lift, ``dropped`` when it lost it on the way, ``collision`` when
 motion supervision stopped the arm (it then retracts along its plan); a push ``moved``.
-``status()`` knows the target is out only through ``target_source``, a callable giving the
-id of the mask the tree recognised as the target: a grasp that lifted that mask's object
-extracted the target. ``target_in_bin`` and ``objects_in_bin`` are None (unknown).
+``status()`` cannot see the target: ``target_extracted`` stays False and ``target_in_bin``
+and ``objects_in_bin`` are None (unknown); the ``execute`` leaf then counts a grasp that
+lifted the mask the tree recognised as the target as the target extracted.
 """
 
 from __future__ import annotations
@@ -128,14 +128,12 @@ class YumiBackend:
         cell: str | Path | CellConfig | None = None,
         target_images: str | Path | None = None,
         dry_run: bool = False,
-        target_source: Callable[[], int | None] | None = None,
         log: Callable[[str], None] | None = None,
     ) -> None:
         self.cell = cell if isinstance(cell, CellConfig) else load_cell(cell)
         self.host, self.port = parse_robot(robot)
         self.camera_spec = camera
         self.dry_run = dry_run
-        self.target_source = target_source
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.target_views = load_target_views(target_images) if target_images else ()
         self.timers: dict[str, float] = {"physics": 0.0, "rendering": 0.0}
@@ -218,7 +216,6 @@ class YumiBackend:
             self.ended = type(e).__name__
             raise
         self.plans.append(plan)
-        target = self.target_source() if self.target_source is not None else None
         if self.dry_run:
             self.log("dry run: " + plan.describe())
             self._result = ActionResult(action, "nothing", message="dry run: nothing moved")
@@ -226,7 +223,7 @@ class YumiBackend:
         self._result, self._error = None, None
         self._cancel.clear()
         self._worker = threading.Thread(
-            target=self._run, args=(plan, target), name="yumi-plan", daemon=True
+            target=self._run, args=(plan,), name="yumi-plan", daemon=True
         )
         self._worker.start()
 
@@ -284,14 +281,14 @@ class YumiBackend:
             return step.seconds + t["reply"]
         return t["reply"]
 
-    def _run(self, plan: MotionPlan, target: int | None) -> None:
+    def _run(self, plan: MotionPlan) -> None:
         try:
-            self._result = self._execute(plan, target)
+            self._result = self._execute(plan)
         except BaseException as e:  # handed to poll(), which raises it in the tree's thread
             self.ended = type(e).__name__
             self._error = e
 
-    def _execute(self, plan: MotionPlan, target: int | None) -> ActionResult:
+    def _execute(self, plan: MotionPlan) -> ActionResult:
         assert self.client is not None
         link = self.client.links[plan.arm]
         t0 = time.monotonic()
@@ -344,8 +341,6 @@ class YumiBackend:
         lifted = action.object_id if outcome == "lifted" else None
         if lifted is not None:
             message = f"object {lifted} lifted out and dropped in the drop bin"
-            if target is not None and lifted == target:
-                self._target_extracted = True
         elif outcome == "moved":
             message = "push done"
         return ActionResult(

@@ -43,15 +43,6 @@ def add_robot_options(run: argparse.ArgumentParser) -> None:
     )
 
 
-def _blackboard_target() -> int | None:
-    import py_trees
-
-    try:
-        return py_trees.blackboard.Blackboard.get("/target_id")
-    except KeyError:
-        return None
-
-
 def robot_options(args: argparse.Namespace) -> dict:
     """The YumiBackend's keyword arguments from ``run``'s options (empty for other backends)."""
     given = [k for k in ROBOT_OPTIONS if getattr(args, k, None) not in (None, False)]
@@ -65,7 +56,6 @@ def robot_options(args: argparse.Namespace) -> dict:
     opts: dict = {
         "camera": args.camera or "virtual:127.0.0.1:5002",
         "dry_run": bool(args.dry_run),
-        "target_source": _blackboard_target,  # the tree's recognised target (see YumiBackend)
     }
     if args.robot is not None:
         opts["robot"] = args.robot

@@ -68,7 +68,12 @@ class Execute(Leaf, leaf_name="execute"):
             )
         )
         episode.push_streak = episode.push_streak + 1 if action.primitive == "push" else 0
-        episode.target_extracted = bool(status.target_extracted)
+        # a backend that cannot see the target (a robot: target_in_bin None) has extracted
+        # it when a grasp lifted the mask the tree recognised as the target
+        lifted_target = result.outcome == "lifted" and action.object_id == target
+        episode.target_extracted = bool(status.target_extracted) or (
+            status.target_in_bin is None and lifted_target
+        )
         episode.target_lost = status.target_in_bin is False and not status.target_extracted
         self.bb.result = result
         self.bb.action = None
