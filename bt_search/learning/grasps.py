@@ -10,13 +10,15 @@ object's mesh at its true pose:
 - parallel jaw: the jaw line (centre deprojected at the sampled depth, horizontal axis)
   in the object frame is scored by the mesh planner's robust force closure
   (:func:`primitives.grasp_parallel_jaw.robust_force_closure`), the object must lie
-  between the open jaws, and :func:`primitives.grasp_parallel_jaw.plan_parallel_jaw`
-  (one grasp, the jaw opening the image planned) must find it collision-free on the
-  exact heightmap;
-- suction: the approach ray from above the image point finds the contact on the mesh,
-  the cup must seal there (:func:`primitives.grasp_suction.suction_seal` with the cup
-  axis of the image normal), and :func:`primitives.grasp_suction.plan_suction` (one
-  grasp) must find the tool collision-free and give its robust wrench quality.
+  between the open jaws, the nominal contacts must hold its weight (the rollout's wrench
+  test, :func:`primitives.wrench.parallel_jaw_resists_gravity_batch`), and
+  :func:`primitives.grasp_parallel_jaw.plan_parallel_jaw` (one grasp, the jaw opening
+  the image planned) must find it collision-free on the exact heightmap;
+- suction: the approach ray through the image point finds the contact on the mesh, the
+  cup must seal there as the rollout tests it (rim rays along the approach,
+  :func:`primitives.grasp_suction.seal_measure` against the face hit), and
+  :func:`primitives.grasp_suction.plan_suction` (one grasp, the tool along the image
+  approach) must find the tool collision-free and give its robust wrench quality.
 
 The label is ``quality >= LABEL_THRESHOLD`` with the geometric checks passed. A data set
 holds both kinds (``pj_*`` and ``suction_*`` arrays: crops float16, scalars, labels,
@@ -43,7 +45,13 @@ from pathlib import Path
 import numpy as np
 
 from bt_search.learning import data as ds
-from primitives.geometry import RayMesh, invert_transform, transform_points, transform_vectors
+from primitives.geometry import (
+    RayMesh,
+    invert_transform,
+    normalize,
+    transform_points,
+    transform_vectors,
+)
 from primitives.grasp_parallel_jaw import (
     ParallelJawGraspSet,
     ParallelJawSpec,
@@ -51,13 +59,15 @@ from primitives.grasp_parallel_jaw import (
     plan_parallel_jaw,
     robust_force_closure,
 )
-from primitives.grasp_suction import SuctionGraspSet, plan_suction, suction_seal
+from primitives.grasp_suction import SuctionGraspSet, plan_suction, rim_offsets, seal_measure
 from primitives.learned import gqcnn as gq
 from primitives.types import SuctionSpec
+from primitives.wrench import GRAVITY, parallel_jaw_resists_gravity_batch
 
 KIND_PREFIX = {"gqcnn-pj": "pj", "gqcnn-suction": "suction"}
 POLICY_OF = {"gqcnn-pj": "parallel_jaw", "gqcnn-suction": "suction"}
 LABEL_THRESHOLD = 0.5
+SEAL_REACH = 0.03  # the rollout's seal rays start this far before the contact (m)
 MIN_AREA = 60  # visible pixels of an object worth sampling on
 PER_OBJECT = {"pj": (36, 20), "suction": (20, 12)}  # (sampled, perturbed) per object
 PJ_NEGATIVE_KEEP = 0.4  # jaw negatives kept (positives are rare in heaps: collisions)
@@ -106,7 +116,20 @@ class Labeller:
         t = np.einsum("mkj,mj->mk", contacts - C[:, None, :], A)
         fit = hit & (np.abs(t).max(axis=1) <= c.opening / 2 - 0.001)
         q = robust_force_closure(rm, C, A, self.pj, rng=np.random.default_rng(seed))
-        q = np.where(fit, q, 0.0)
+        # the rollout's wrench test on the nominal contacts: the grip must hold the weight
+        # (object frame: the centre of mass at the origin)
+        weight = Ti[:3, :3] @ np.array([0.0, 0.0, -GRAVITY * float(o.mass)])
+        holds = parallel_jaw_resists_gravity_batch(
+            contacts[:, 0],
+            normals[:, 0],
+            contacts[:, 1],
+            normals[:, 1],
+            np.zeros(3),
+            weight,
+            self.pj.mu,
+            self.pj.grip_force,
+        )
+        q = np.where(fit & holds, q, 0.0)
         for i in np.flatnonzero(q > 0):
             one = ParallelJawGraspSet(
                 C[i : i + 1],
@@ -123,22 +146,33 @@ class Labeller:
 
     def suction_quality(self, c: gq.SuctionCandidates, o, hm, seed: int) -> np.ndarray:
         """(N,) robust suction quality of suction candidates where the cup meets this
-        object near the image point, seals and the tool is collision-free, else 0."""
+        object near the image point, seals there and the tool is collision-free, else 0.
+
+        The seal is judged as the rollout judges it: rays along the approach from the
+        contact and from 12 rim points find the surface, and the rim must lie within the
+        cup's stroke of the plane of the face hit at the contact."""
         n = len(c)
         if n == 0:
             return np.zeros(0)
         T = np.asarray(o.pose, dtype=float)
         Ti = invert_transform(T)
         P = transform_points(Ti, c.points)
-        A = transform_vectors(Ti, c.approach)
+        A = normalize(transform_vectors(Ti, c.approach))
         rm = self.ray_mesh(o.mesh)
-        start = P - 0.05 * A
-        t, _ = rm.first_hit(start, A)
-        met = np.isfinite(t) & (np.abs(t - 0.05) <= 0.01)
-        Pc = start + np.where(met, t, 0.0)[:, None] * A
-        N = -A
-        sealed, planarity = suction_seal(rm, Pc, N, self.suction)
+        reach = SEAL_REACH
+        rim = rim_offsets(A, self.suction.cup_radius, 12)  # (N,12,3), perpendicular to A
+        starts = np.concatenate([P[:, None, :], P[:, None, :] + rim], axis=1) - reach * A[:, None]
+        dirs = np.repeat(A[:, None, :], 13, axis=1)
+        t, f = rm.first_hit(starts.reshape(-1, 3), dirs.reshape(-1, 3), t_max=2 * reach)
+        t, f = t.reshape(n, 13), f.reshape(n, 13)
+        hits = starts + np.where(np.isfinite(t), t, np.nan)[..., None] * dirs
+        met = f[:, 0] >= 0
+        Pc = np.where(met[:, None], hits[:, 0], P)
+        face = rm.normals[np.maximum(f[:, 0], 0)]
+        face = face * np.where(np.einsum("ij,ij->i", face, A) > 0, -1.0, 1.0)[:, None]
+        sealed, planarity = seal_measure(hits[:, 1:], Pc, face, self.suction)
         q = np.zeros(n)
+        N = -A  # the tool's axis: the image approach
         for i in np.flatnonzero(met & sealed):
             one = SuctionGraspSet(Pc[i : i + 1], N[i : i + 1], planarity[i : i + 1])
             g, _ = plan_suction(one, T, o.mass, hm, o.id, spec=self.suction, seed=seed + i)
@@ -345,7 +379,7 @@ def fit(
             loss.backward()
             opt.step()
             sched.step()
-            total += float(loss) * len(idx)
+            total += loss.item() * len(idx)
             seen += len(idx)
         row = {"epoch": ep + 1, "train_loss": total / max(seen, 1)}
         if len(va):

@@ -535,6 +535,47 @@ def suction_clear(
     return ~hit.any(axis=(1, 2))
 
 
+def tool_axis_clear(
+    img: DepthImage,
+    points: np.ndarray,
+    approach: np.ndarray,
+    spec: SuctionSpec,
+    start: float = 0.02,
+    margin: float = 0.002,
+    tolerance: float = 0.003,
+) -> np.ndarray:
+    """Whether the whole suction tool, beyond the crop, stays in front of the observed
+    surface: points on rings of its cylinder (``start`` to ``tool_length`` behind the
+    contact) are projected into the image and must not lie behind the depth seen there
+    (a 2.5D test: the bin's walls, a tall neighbour). (N,) bool."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    axis = -np.asarray(approach, dtype=float)
+    helper = np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t1 = np.cross(helper, axis)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(axis, t1)
+    s = np.linspace(start, spec.tool_length, 8)
+    ang = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+    r = spec.tool_radius + margin
+    ring = r * (np.cos(ang)[None, :, None] * t1[:, None] + np.sin(ang)[None, :, None] * t2[:, None])
+    ring = np.concatenate([np.zeros((n, 1, 3)), ring], axis=1)  # the axis itself too
+    pts = points[:, None, None] + s[None, :, None, None] * axis[:, None, None] + ring[:, None]
+    T = np.asarray(img.T, dtype=float)
+    pc = (pts.reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]  # camera frame
+    z = pc[:, 2]
+    K = np.asarray(img.K, dtype=float)
+    u = K[0, 0] * pc[:, 0] / np.maximum(z, 1e-6) + K[0, 2]
+    v = K[1, 1] * pc[:, 1] / np.maximum(z, 1e-6) + K[1, 2]
+    H, W = img.depth.shape
+    seen = (z > 0) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    d = np.full(len(z), np.inf)
+    d[seen] = img.sample(u[seen], v[seen])
+    behind = z > d + tolerance
+    return ~behind.reshape(n, -1).any(axis=1)
+
+
 # --------------------------------------------------------------------------------------
 # The policies
 # --------------------------------------------------------------------------------------
@@ -676,6 +717,7 @@ class GQCNNPolicy:
     def _score_suction(self, img, c: SuctionCandidates, ex, exr) -> np.ndarray:
         crops, scal = suction_inputs(img, c)
         ok = suction_clear(crops, scal[:, 0] * MAX_TILT, self.suction_spec)
+        ok[ok] = tool_axis_clear(img, c.points[ok], c.approach[ok], self.suction_spec)
         return self._scored(crops, scal, ok, c.points, ex, exr)
 
     def _plan_suction(self, img, geom, object_id, rng, ex, exr):

@@ -1,0 +1,161 @@
+"""GQ-CNNs: grasp data, the networks, training, checkpoints and the image grasp planner."""
+
+from __future__ import annotations
+
+# first: importing primitives pins the CPU kernels before numpy loads
+import primitives  # noqa: F401
+
+# isort: split
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from bt_search.errors import SearchError  # noqa: E402
+from bt_search.learning import data as ds  # noqa: E402
+from bt_search.learning import grasps  # noqa: E402
+from bt_search.run import planning  # noqa: E402
+from primitives.learned import checkpoint  # noqa: E402
+from primitives.learned import gqcnn as gq  # noqa: E402
+from primitives.types import ObjectMask  # noqa: E402
+
+KINDS = ("gqcnn-pj", "gqcnn-suction")
+SMALL = {"pj": (8, 4), "suction": (8, 4)}
+
+
+@pytest.fixture(scope="module")
+def scene_backend():
+    torch.set_num_threads(1)
+    b = ds.scene_backend("train")
+    yield b
+    b.close()
+
+
+def _samples(b, seed: int) -> dict[str, np.ndarray]:
+    labeller = grasps.Labeller()
+    parts: dict[str, list[np.ndarray]] = {}
+    for i, bb, obs in ds.scenes(1, seed, "train", sizes=(4, 4), backend=b):
+        for k, v in grasps.scene_samples(bb, obs, i, seed, labeller, per_object=SMALL).items():
+            parts.setdefault(k, []).extend(v)
+    return grasps._collect(parts)
+
+
+def test_grasp_data_is_deterministic(scene_backend):
+    a = _samples(scene_backend, 7)
+    b = _samples(scene_backend, 7)
+    assert set(a) == set(b)
+    assert len(a["pj_label"]) > 0 and len(a["suction_label"]) > 0
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert a["pj_crops"].shape[1:] == (gq.CROP, gq.CROP)
+    assert np.isfinite(a["pj_crops"].astype(float)).all()
+    # the labels are the thresholded mesh qualities
+    np.testing.assert_array_equal(
+        a["suction_label"], (a["suction_quality"] >= grasps.LABEL_THRESHOLD).astype(np.uint8)
+    )
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_forward_shapes(kind):
+    net = gq.make_network(kind).eval()
+    x = torch.zeros(5, 1, gq.CROP, gq.CROP)
+    s = torch.zeros(5, gq.N_SCALARS[kind])
+    assert tuple(net(x, s).shape) == (5, 2)
+    params = sum(p.numel() for p in net.parameters())
+    assert params < 200_000  # compact: a few hundred kB on disk
+
+
+def _synthetic(kind: str, n: int = 600, seed: int = 0) -> dict[str, np.ndarray]:
+    """Crops whose label is whether their centre is raised (learnable in a few epochs)."""
+    rng = np.random.default_rng(seed)
+    p = grasps.KIND_PREFIX[kind]
+    crops = rng.normal(0, 0.3, (n, gq.CROP, gq.CROP)).astype(np.float32)
+    y = rng.random(n) < 0.3
+    crops[y, 12:20, 12:20] -= 1.5
+    return {
+        f"{p}_crops": crops.astype(np.float16),
+        f"{p}_scalars": rng.random((n, gq.N_SCALARS[kind])).astype(np.float32),
+        f"{p}_label": y.astype(np.uint8),
+        f"{p}_quality": y.astype(np.float32),
+        f"{p}_scene": (np.arange(n) // 20).astype(np.int32),
+    }
+
+
+def test_tiny_training_lowers_the_loss():
+    kind = "gqcnn-suction"
+    net, config, metrics = grasps.fit(
+        kind, _synthetic(kind), epochs=4, threads=1, settings={"batch": 64}
+    )
+    losses = [h["train_loss"] for h in metrics["history"]]
+    assert losses[-1] < 0.7 * losses[0], losses
+    assert metrics["history"][-1]["balanced_accuracy"] > 0.8
+
+
+def test_checkpoint_round_trip(tmp_path):
+    kind = "gqcnn-pj"
+    torch.manual_seed(0)
+    net = gq.make_network(kind).eval()
+    path = checkpoint.save(
+        tmp_path / "pj.pt", kind, {"width": 16, "hidden": 128}, net.state_dict(), {"note": "x"}
+    )
+    policy = gq.load_gqcnn(path, kind)
+    data = _synthetic(kind, 20)
+    crops, scal = data["pj_crops"].astype(np.float32), data["pj_scalars"]
+    with torch.no_grad():
+        expected = torch.softmax(net(torch.from_numpy(crops[:, None]), torch.from_numpy(scal)), 1)
+    np.testing.assert_allclose(policy.predict(crops, scal), expected[:, 1].numpy(), rtol=1e-6)
+    assert policy.meta == {"note": "x"}
+    with pytest.raises(checkpoint.CheckpointError, match="gqcnn-suction"):
+        gq.load_gqcnn(path, "gqcnn-suction")
+
+
+def test_shipped_checkpoints_plan_a_grasp_a_rollout_executes(backend):
+    """The shipped networks plan through GraspPlanner (planner: image, no ground truth) on
+    the object's mask, and the backend lifts the object with the planned grasp."""
+    for kind in KINDS:
+        assert checkpoint.default_path(kind).stat().st_size < 5_000_000
+    backend.generate_heap(4, 11)
+    truth = backend.observe_with_truth()
+    obs = dataclasses.replace(truth, ground_truth=None)
+    masks = tuple(ObjectMask.from_mask(o.id, o.modal) for o in truth.ground_truth.objects)
+    planner = planning.GraspPlanner()
+    planner.observe_masks(obs, masks)
+    lifted = 0
+    for m in sorted(masks, key=lambda m: -m.area)[:2]:
+        for policy in ("suction", "parallel_jaw"):
+            g, why = planner.grasp(obs, m.id, policy, planner="image")
+            assert g is None or 0.0 <= g.quality <= 1.0
+            if g is None:
+                assert why
+                continue
+            assert g.object_id == m.id
+            backend.reset(backend.heap)
+            backend.start(g)
+            r = backend.poll()
+            assert r.touched == m.id, r.message
+            lifted += r.lifted == m.id
+    assert lifted >= 1
+
+
+def test_missing_or_corrupt_checkpoint_is_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("BT_SEARCH_MODELS", str(tmp_path))
+    monkeypatch.setattr(planning, "_GQCNN", {})
+    with pytest.raises(SearchError) as e:
+        planning.gqcnn_policy("suction")
+    msg = str(e.value)
+    assert str(tmp_path / "gqcnn_suction.pt") in msg and "\n" not in msg
+    (tmp_path / "gqcnn_pj.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(SearchError) as e:
+        planning.gqcnn_policy("parallel_jaw")
+    msg = str(e.value)
+    assert str(tmp_path / "gqcnn_pj.pt") in msg and "\n" not in msg
+    # the command line says the same in one line, without a traceback
+    from bt_search.cli import main
+
+    bad = tmp_path / "gqcnn_pj.pt"
+    assert main(["eval", "gqcnn-pj", "--checkpoint", str(bad)]) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(bad) in err, err
