@@ -125,7 +125,7 @@ def test_segmentation_data_are_seeded_and_a_tiny_training_lowers_the_loss(tmp_pa
     import torch
 
     out = model.net(torch.zeros(2, 3, 64, 96))
-    assert tuple(out.shape) == (2, 2, 64, 96)
+    assert tuple(out.shape) == (2, 3, 64, 96)
 
 
 def test_average_precision_scores_perfect_and_empty_predictions():

@@ -19,14 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from bt_search.learning import data as ds
-from primitives.learned.segmenter import centreness, network_input
+from primitives.learned.segmenter import boundary, centreness, network_input
 
 KIND = "segmentation"
 SHARD = 100
 MIN_GT_AREA = 30
 """Objects with fewer visible pixels are not counted (the segment leaf's min_area)."""
-CROP = 160
-DEFAULTS = {"epochs": 24, "batch": 8, "lr": 2e-3, "width": 16}
+CROP = 128
+DEFAULTS = {"epochs": 12, "batch": 8, "lr": 3e-3, "width": 16}
 
 
 def _scene_arrays(obs) -> tuple[np.ndarray, np.ndarray]:
@@ -54,14 +54,14 @@ def make_data(out: Path, count: int, seed: int, split: str) -> dict:
     return {"kind": KIND, "scenes": count, "seconds": round(time.perf_counter() - t0, 1)}
 
 
-def _targets(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    fg = (labels > 0).astype(np.float32)
-    return fg, centreness(labels)
+def _targets(labels: np.ndarray) -> np.ndarray:
+    """(3,H,W) float32: foreground, boundary, centreness."""
+    return np.stack([(labels > 0).astype(np.float32), boundary(labels), centreness(labels)])
 
 
-def _batch(x, fg, ce, idx, rng, crop: int):
+def _batch(x, y, idx, rng, crop: int):
     H, W = x.shape[-2:]
-    bx, bf, bc = [], [], []
+    bx, by = [], []
     for i in idx:
         inside = x[i, 2] > 0
         vs, us = np.nonzero(inside)
@@ -69,23 +69,27 @@ def _batch(x, fg, ce, idx, rng, crop: int):
         u = int(rng.integers(max(us.min() - 8, 0), max(us.max() - crop + 9, 1)))
         v, u = min(v, H - crop), min(u, W - crop)
         sl = (slice(v, v + crop), slice(u, u + crop))
-        a, f, c = x[i][(slice(None), *sl)], fg[i][sl], ce[i][sl]
+        a, t = x[i][(slice(None), *sl)], y[i][(slice(None), *sl)]
         k = int(rng.integers(4))
-        a, f, c = np.rot90(a, k, (1, 2)), np.rot90(f, k), np.rot90(c, k)
+        a, t = np.rot90(a, k, (1, 2)), np.rot90(t, k, (1, 2))
         if rng.random() < 0.5:
-            a, f, c = a[:, :, ::-1], f[:, ::-1], c[:, ::-1]
+            a, t = a[:, :, ::-1], t[:, :, ::-1]
         bx.append(np.ascontiguousarray(a, dtype=np.float32))
-        bf.append(np.ascontiguousarray(f))
-        bc.append(np.ascontiguousarray(c))
-    return np.stack(bx), np.stack(bf), np.stack(bc)
+        by.append(np.ascontiguousarray(t))
+    return np.stack(bx), np.stack(by)
 
 
-def loss_fn(torch, logits, fg, ce):
+def loss_fn(torch, logits, y):
+    """Cross-entropy on the foreground, on the boundary (its pixels weighted 3x), and on the
+    centreness inside objects."""
     F = torch.nn.functional
+    fg, edge, ce = y[:, 0], y[:, 1], y[:, 2]
     l_fg = F.binary_cross_entropy_with_logits(logits[:, 0], fg)
+    pos = torch.tensor(3.0, device=logits.device)
+    l_edge = F.binary_cross_entropy_with_logits(logits[:, 1], edge, pos_weight=pos)
     w = fg + 0.05
-    l_ce = (F.binary_cross_entropy_with_logits(logits[:, 1], ce, reduction="none") * w).sum()
-    return l_fg + l_ce / w.sum()
+    l_ce = (F.binary_cross_entropy_with_logits(logits[:, 2], ce, reduction="none") * w).sum()
+    return l_fg + l_edge + l_ce / w.sum()
 
 
 def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict:
@@ -99,10 +103,7 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     arrays = ds.read_shards(data)
     x = arrays["x"].astype(np.float32)
     labels = arrays["labels"]
-    fg = np.zeros(labels.shape, np.float32)
-    ce = np.zeros(labels.shape, np.float32)
-    for i in range(len(labels)):
-        fg[i], ce[i] = _targets(labels[i])
+    y = np.stack([_targets(lab) for lab in labels])
     dev = ds.torch_setup(seed, device, threads=2 if device == "cpu" else None)
     cfg = dict(DEFAULTS, epochs=epochs or DEFAULTS["epochs"])
     net = make_network(cfg["width"]).to(dev)
@@ -121,10 +122,9 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
         total = 0.0
         for s in range(steps_per_epoch):
             idx = order[s * cfg["batch"] : (s + 1) * cfg["batch"]]
-            bx, bf, bc = _batch(x, fg, ce, idx, rng, min(CROP, x.shape[-2] // 16 * 16))
+            bx, by = _batch(x, y, idx, rng, min(CROP, x.shape[-2] // 16 * 16))
             logits = net(torch.from_numpy(bx).to(dev))
-            target_fg, target_ce = torch.from_numpy(bf).to(dev), torch.from_numpy(bc).to(dev)
-            loss = loss_fn(torch, logits, target_fg, target_ce)
+            loss = loss_fn(torch, logits, torch.from_numpy(by).to(dev))
             opt.zero_grad()
             loss.backward()
             opt.step()

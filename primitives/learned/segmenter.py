@@ -5,12 +5,15 @@ depth alone, holes filled), whether the sensor returned depth there, and whether
 pixel lies inside the bin. It predicts, per pixel,
 
 - **foreground**: the pixel belongs to an object;
+- **boundary**: the pixel lies on its object's visible outline (where the next pixel
+  belongs to another object or to the floor);
 - **centreness**: the pixel's distance to its object's visible boundary divided by the
   largest such distance on that object (1 at the object's core, 0 at its edge).
 
-Decoding: the cores (centreness above ``seed_threshold`` on foreground) are the seeds,
-one per object, and a watershed over the centreness grows each seed over the foreground
-until neighbouring objects meet. Touching objects of equal height, which defeat a depth
+Decoding: the cores (centreness above ``seed_threshold`` on foreground, off the boundary)
+are the seeds, one per object, and a watershed over the boundary (with the centreness as
+the gentle slope between) grows each seed over the foreground until neighbouring objects
+meet on their common outline. Touching objects of equal height, which defeat a depth
 discontinuity, are split where the network has learnt that surfaces end.
 
 The network is a U-Net in miniature: a stride-2 stem, three down stages, bilinear
@@ -43,6 +46,14 @@ def network_input(
     h = np.clip(hi.height / HEIGHT_SCALE, -0.5, 3.0) * hi.inside
     x = np.stack([h, hi.valid.astype(np.float32), hi.inside.astype(np.float32)])
     return x.astype(np.float32), hi.inside & (hi.height > 0.0015)
+
+
+def boundary(labels: np.ndarray) -> np.ndarray:
+    """(H,W) float32 training target: object pixels with a 4-neighbour of another label."""
+    L = np.pad(labels, 1, mode="edge")
+    c = L[1:-1, 1:-1]
+    edge = (c != L[:-2, 1:-1]) | (c != L[2:, 1:-1]) | (c != L[1:-1, :-2]) | (c != L[1:-1, 2:])
+    return (edge & (c > 0)).astype(np.float32)
 
 
 def centreness(labels: np.ndarray) -> np.ndarray:
@@ -98,7 +109,7 @@ def make_network(width: int = 16):
             self.head = nn.Sequential(
                 nn.Conv2d(w + w // 2, w, 3, 1, 1),
                 nn.ReLU(inplace=True),
-                nn.Conv2d(w, 2, 1),
+                nn.Conv2d(w, 3, 1),
             )
 
         def forward(self, x):
@@ -113,7 +124,8 @@ def make_network(width: int = 16):
             u2 = self.up2(torch.cat([up(d3, d2), d2], 1))
             u1 = self.up1(torch.cat([up(u2, d1), d1], 1))
             u0 = self.up0(torch.cat([up(u1, s), s], 1))
-            return self.head(torch.cat([up(u0, f), f], 1))  # (B, 2, H, W) logits
+            # (B, 3, H, W) logits: foreground, boundary, centreness
+            return self.head(torch.cat([up(u0, f), f], 1))
 
     return SegmenterNet(width)
 
@@ -138,6 +150,7 @@ def bin_window(inside: np.ndarray) -> tuple[int, int, int, int]:
 
 def decode(
     fg_prob: np.ndarray,
+    edge: np.ndarray,
     centre: np.ndarray,
     allowed: np.ndarray,
     fg_threshold: float = 0.5,
@@ -147,21 +160,28 @@ def decode(
 ) -> tuple[np.ndarray, list[float]]:
     """Label image (0 background) and a confidence per label from the network's outputs."""
     fg = (fg_prob > fg_threshold) & allowed
-    seeds = (centre > seed_threshold) & fg
+    seeds = (centre > seed_threshold) & fg & (edge < 0.5)
     n, comp, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
     markers = np.zeros(fg.shape, dtype=np.int32)
     k = 0
     for i in range(1, n):
         if stats[i, cv2.CC_STAT_AREA] >= min_seed:
             k += 1
-            markers[comp == i] = k + 1  # 1 is the background marker
+            markers[comp == i] = k
+    # a foreground region with no core is an object of its own
+    n_fg, fg_comp = cv2.connectedComponents(fg.astype(np.uint8), connectivity=4)
+    seeded = np.unique(fg_comp[markers > 0])
+    for j in np.setdiff1d(np.arange(1, n_fg), seeded):
+        k += 1
+        markers[fg_comp == j] = k
     if k == 0:
         return np.zeros(fg.shape, np.int32), []
-    markers[~fg] = 1
-    relief = np.clip((1.0 - centre) * 255, 0, 255).astype(np.uint8)
+    # flood from the seeds only: the background is the highest ground and never a marker,
+    # so every foreground pixel goes to the core it is best connected to
+    relief = np.clip(190 * edge + 64 * (1.0 - centre), 0, 254)
+    relief = np.where(fg, relief, 255).astype(np.uint8)
     ws = cv2.watershed(cv2.merge([relief, relief, relief]), markers)
-    labels = np.where(ws > 1, ws - 1, 0).astype(np.int32)
-    labels[~fg] = 0
+    labels = np.where(fg & (ws > 0), ws, 0).astype(np.int32)
     out = np.zeros_like(labels)
     conf: list[float] = []
     for j in range(1, k + 1):
@@ -181,26 +201,23 @@ class Segmenter:
 
     def predict(
         self, depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, bin: BinGeometry
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(foreground probability, centreness, allowed) images (H,W) for one depth image."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(foreground, boundary, centreness, allowed) images (H,W) for one depth image."""
         torch = _torch()
         x, allowed = network_input(depth, K, T_world_camera, bin)
         v0, v1, u0, u1 = bin_window(x[2] > 0)
         with torch.inference_mode():
             out = self.net(torch.from_numpy(x[None, :, v0:v1, u0:u1].copy()))
             p = torch.sigmoid(out)[0].numpy()
-        fg = np.zeros(depth.shape, np.float32)
-        ce = np.zeros(depth.shape, np.float32)
-        fg[v0:v1, u0:u1] = p[0]
-        ce[v0:v1, u0:u1] = p[1]
-        return fg, ce, allowed
+        maps = np.zeros((3, *depth.shape), np.float32)
+        maps[:, v0:v1, u0:u1] = p
+        return maps[0], maps[1], maps[2], allowed
 
     def segment_scored(
         self, depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, bin: BinGeometry
     ) -> tuple[np.ndarray, list[float]]:
         """Label image (0 background) and each segment's confidence."""
-        fg, ce, allowed = self.predict(depth, K, T_world_camera, bin)
-        return decode(fg, ce, allowed)
+        return decode(*self.predict(depth, K, T_world_camera, bin))
 
     def segment(
         self, depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, bin: BinGeometry
@@ -219,6 +236,7 @@ def load_segmenter(path: str | Path) -> Segmenter:
 
 __all__ = [
     "Segmenter",
+    "boundary",
     "centreness",
     "decode",
     "foreground",
