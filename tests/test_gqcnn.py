@@ -87,7 +87,7 @@ def _synthetic(kind: str, n: int = 600, seed: int = 0) -> dict[str, np.ndarray]:
 def test_tiny_training_lowers_the_loss():
     kind = "gqcnn-suction"
     net, config, metrics = grasps.fit(
-        kind, _synthetic(kind), epochs=4, threads=1, settings={"batch": 64}
+        kind, _synthetic(kind, 400), epochs=3, threads=1, settings={"batch": 64}
     )
     losses = [h["train_loss"] for h in metrics["history"]]
     assert losses[-1] < 0.7 * losses[0], losses

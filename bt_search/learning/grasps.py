@@ -32,7 +32,10 @@ precision at 0.5 against the mesh labels), the time of a whole plan, and a relia
 table from real rollouts: on each of the first ``ROLLOUT_SCENES`` heaps, for a few
 objects, the mesh planner (ground truth) and the image planner (the GQ-CNN on the noisy
 depth and the object's modal mask) each plan a grasp that the pybullet backend executes
-from the same reset heap; success = that object lifted out.
+from the same reset heap; success = that object lifted out. ``reliability.image`` bins
+the image planner's chosen grasps; ``reliability.image_candidates`` adds, per object, one
+scored candidate of each lower quality bin (what the CEM saw but did not choose), so the
+whole range of the network's score meets real rollouts.
 """
 
 from __future__ import annotations
@@ -74,8 +77,9 @@ PJ_NEGATIVE_KEEP = 0.4  # jaw negatives kept (positives are rare in heaps: colli
 SHARD_SCENES = 50
 EVAL_COUNT = 40
 ROLLOUT_SCENES = 20
-ROLLOUT_OBJECTS = 2
+ROLLOUT_OBJECTS = 3
 BINS = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0000001)
+TRAIN_THREADS = 1  # on the shared 2-core machine one thread trained 2.6x faster than two
 TRAIN = {"epochs": 12, "batch": 256, "lr": 2e-3, "weight_decay": 1e-4, "width": 16, "hidden": 128}
 
 
@@ -456,7 +460,13 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     arrays = ds.read_shards(data)
     ep = int(epochs) if epochs else TRAIN["epochs"]
     net, config, metrics = fit(
-        kind, arrays, ep, device, seed, threads=2, log=lambda s: print(s, file=sys.stderr)
+        kind,
+        arrays,
+        ep,
+        device,
+        seed,
+        threads=TRAIN_THREADS,
+        log=lambda s: print(s, file=sys.stderr),
     )
     last = metrics["history"][-1] if metrics["history"] else {}
     save(
@@ -526,7 +536,7 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
     labeller = Labeller()
     parts: dict[str, list[np.ndarray]] = {}
     times: list[float] = []
-    rows: dict[str, list[tuple[float, bool]]] = {"mesh": [], "image": []}
+    rows: dict[str, list[tuple[float, bool]]] = {"mesh": [], "image": [], "image_candidates": []}
     rollout_outcomes = {"mesh": [0, 0], "image": [0, 0]}
     for i, b, obs in ds.scenes(count, seed, "test"):
         exact = b.observe_with_truth(noisy=False)
@@ -555,8 +565,18 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
                     continue
                 ok = rollout(b, g)
                 rows[name].append((float(g.quality), ok))
+                if name == "image":
+                    rows["image_candidates"].append((float(g.quality), ok))
                 rollout_outcomes[name][0] += 1
                 rollout_outcomes[name][1] += int(ok)
+            if img_g is not None:  # scored candidates below the best: one per lower bin
+                rng = np.random.default_rng([seed, i, o.id, 0xCA1])
+                q = policy.last[2]
+                for lo, hi in ((0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 0.9)):
+                    pool = np.flatnonzero((q >= lo) & (q < hi))
+                    if len(pool):
+                        g = policy.grasp_of(int(rng.choice(pool)))
+                        rows["image_candidates"].append((float(g.quality), rollout(b, g)))
             b.reset(b.heap)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     y = arrays.get(f"{prefix}_label", np.zeros(0))

@@ -606,6 +606,7 @@ class GQCNNPolicy:
         self.pj_spec = ParallelJawSpec()
         self.suction_spec = SuctionSpec()
         self.cem = CEMSettings()
+        self.last: tuple | None = None  # (image, candidates, qualities, object id)
 
     def predict(self, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
         """Probability of success (N,) of each input."""
@@ -696,22 +697,34 @@ class GQCNNPolicy:
             lambda c: self._score_jaw(img, c, ex, exr),
             rng,
         )
-        k = int(np.argmax(q))
+        self.last = (img, cand, q, int(object_id))
+        return self.grasp_of(int(np.argmax(q))), ""
+
+    def grasp_of(self, k: int) -> ParallelJawGrasp | SuctionGrasp:
+        """Candidate ``k`` of the last plan as a world grasp with its quality (the plan
+        returns the best; evaluations execute others too)."""
+        img, cand, q, object_id = self.last
+        if isinstance(cand, SuctionCandidates):
+            return SuctionGrasp(
+                object_id=object_id,
+                point=vec3(cand.points[k]),
+                approach=vec3(cand.approach[k]),
+                quality=float(q[k]),
+            )
         best = cand.take(np.array([k]))
         centre = img.point(best.u, best.v, best.depth)[0]
         axis = img.image_dir_to_world(best.theta)[0]
         approach = img.T[:3, :3] @ np.array([0.0, 0.0, 1.0])
         approach = approach - (approach @ axis) * axis
         approach /= np.linalg.norm(approach)
-        g = ParallelJawGrasp(
-            object_id=int(object_id),
+        return ParallelJawGrasp(
+            object_id=object_id,
             center=vec3(centre),
             axis=vec3(axis),
             approach=vec3(approach),
             width=float(best.opening[0]),
             quality=float(q[k]),
         )
-        return g, ""
 
     # -- suction ----------------------------------------------------------------------
     def _score_suction(self, img, c: SuctionCandidates, ex, exr) -> np.ndarray:
@@ -738,14 +751,8 @@ class GQCNNPolicy:
             lambda c: self._score_suction(img, c, ex, exr),
             rng,
         )
-        k = int(np.argmax(q))
-        g = SuctionGrasp(
-            object_id=int(object_id),
-            point=vec3(cand.points[k]),
-            approach=vec3(cand.approach[k]),
-            quality=float(q[k]),
-        )
-        return g, ""
+        self.last = (img, cand, q, int(object_id))
+        return self.grasp_of(int(np.argmax(q))), ""
 
 
 def perturb_jaws(
