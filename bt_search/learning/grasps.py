@@ -80,7 +80,7 @@ ROLLOUT_SCENES = 20
 ROLLOUT_OBJECTS = 3
 BINS = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0000001)
 TRAIN_THREADS = 1  # on the shared 2-core machine one thread trained 2.6x faster than two
-TRAIN = {"epochs": 12, "batch": 256, "lr": 2e-3, "weight_decay": 1e-4, "width": 16, "hidden": 128}
+TRAIN = {"epochs": 8, "batch": 256, "lr": 2e-3, "weight_decay": 1e-4, "width": 16, "hidden": 128}
 
 
 # --------------------------------------------------------------------------------------
@@ -340,7 +340,7 @@ def fit(
     cfg = {**TRAIN, **(settings or {})}
     p = KIND_PREFIX[kind]
     dev = ds.torch_setup(seed, device, threads)
-    X = np.asarray(arrays[f"{p}_crops"], dtype=np.float32)
+    X = np.asarray(arrays[f"{p}_crops"])  # float16: converted batch by batch
     S = np.asarray(arrays[f"{p}_scalars"], dtype=np.float32)
     Y = np.asarray(arrays[f"{p}_label"], dtype=np.int64)
     scene = np.asarray(arrays[f"{p}_scene"])
@@ -376,7 +376,7 @@ def fit(
         total, seen = 0.0, 0
         for k in range(0, len(order), cfg["batch"]):
             idx = torch.from_numpy(order[k : k + cfg["batch"]])
-            x = _augment(Xt[idx][:, None], kind, rng).to(dev)
+            x = _augment(Xt[idx][:, None].float(), kind, rng).to(dev)
             s, y = St[idx].to(dev), Yt[idx].to(dev)
             loss = lossf(net(x, s), y)
             opt.zero_grad()
@@ -457,7 +457,8 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     from primitives.learned.checkpoint import save
 
     meta = ds.read_meta(data, "grasps")
-    arrays = ds.read_shards(data)
+    prefix = KIND_PREFIX[kind] + "_"
+    arrays = {k: v for k, v in ds.read_shards(data).items() if k.startswith(prefix)}
     ep = int(epochs) if epochs else TRAIN["epochs"]
     net, config, metrics = fit(
         kind,

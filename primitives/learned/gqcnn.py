@@ -207,18 +207,17 @@ def crops_at(
     if n == 0:
         return np.zeros((0, CROP, CROP), np.float32)
     scale = img.fx / np.maximum(ref_depth, 0.1) * crop_metres / CROP  # px per crop pixel
-    g = (np.arange(CROP) - (CROP - 1) / 2.0).astype(float)
-    gx, gy = np.meshgrid(g, g)  # gy rows, gx columns
-    c, s = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
-    sc = scale[:, None, None]
-    uu = u[:, None, None] + sc * (gx * c - gy * s)
-    vv = v[:, None, None] + sc * (gx * s + gy * c)
-    mx = uu.reshape(n * CROP, CROP).astype(np.float32)
-    my = vv.reshape(n * CROP, CROP).astype(np.float32)
+    g = np.arange(CROP, dtype=np.float32) - np.float32((CROP - 1) / 2.0)
+    c = (np.cos(theta) * scale).astype(np.float32)[:, None, None]
+    s = (np.sin(theta) * scale).astype(np.float32)[:, None, None]
+    gx, gy = g[None, None, :], g[None, :, None]  # columns, rows
+    mx = (u.astype(np.float32)[:, None, None] + (gx * c - gy * s)).reshape(n * CROP, CROP)
+    my = (v.astype(np.float32)[:, None, None] + (gx * s + gy * c)).reshape(n * CROP, CROP)
     d = cv2.remap(img.depth, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     d = d.reshape(n, CROP, CROP)
-    rel = (d - ref_depth[:, None, None]) / DEPTH_SCALE
-    return np.clip(rel, -3.0, 3.0).astype(np.float32)
+    d -= ref_depth.astype(np.float32)[:, None, None]
+    d *= np.float32(1.0 / DEPTH_SCALE)
+    return np.clip(d, -3.0, 3.0, out=d)
 
 
 def crop_metres_grid(crop_metres: float) -> tuple[np.ndarray, np.ndarray]:
@@ -525,9 +524,10 @@ def suction_clear(
     crop: (N,) bool. In the crop frame the normal leans towards -x by ``tilt``."""
     if len(crops) == 0:
         return np.zeros(0, dtype=bool)
-    gx, gy = crop_metres_grid(CROP_METRES["gqcnn-suction"])
-    hz = -crops.astype(float) * DEPTH_SCALE  # height above the contact
-    s, c = np.sin(tilt)[:, None, None], np.cos(tilt)[:, None, None]
+    gx, gy = (a.astype(np.float32) for a in crop_metres_grid(CROP_METRES["gqcnn-suction"]))
+    hz = crops.astype(np.float32) * np.float32(-DEPTH_SCALE)  # height above the contact
+    s = np.sin(tilt).astype(np.float32)[:, None, None]
+    c = np.cos(tilt).astype(np.float32)[:, None, None]
     axial = -gx[None] * s + hz * c
     r2 = gx[None] ** 2 + gy[None] ** 2 + hz**2 - axial**2
     r = spec.tool_radius + margin
