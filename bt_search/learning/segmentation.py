@@ -132,22 +132,26 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
             total += float(loss.detach())
         history.append(round(total / steps_per_epoch, 5))
         print(f"epoch {epoch + 1}/{cfg['epochs']}: loss {history[-1]:.4f}", flush=True)
-    seconds = time.perf_counter() - t0
-    net = net.cpu().eval()
-    metrics = {"loss": history, "train_seconds": round(seconds, 1), "scenes": n}
-    save(
-        out,
-        "segmenter",
-        {"width": cfg["width"]},
-        net.state_dict(),
-        {
-            "command": ds.command_line(),
-            "data": {k: meta[k] for k in ("count", "seed", "split", "command") if k in meta},
-            "settings": cfg,
-            "metrics": metrics,
-            "environment": environment(),
-        },
-    )
+        # a checkpoint after every epoch: a run cut short leaves its last finished epoch
+        metrics = {
+            "loss": history,
+            "epochs_done": epoch + 1,
+            "train_seconds": round(time.perf_counter() - t0, 1),
+            "scenes": n,
+        }
+        save(
+            out,
+            "segmenter",
+            {"width": cfg["width"]},
+            net.state_dict(),
+            {
+                "command": ds.command_line(),
+                "data": {k: meta[k] for k in ("count", "seed", "split", "command") if k in meta},
+                "settings": cfg,
+                "metrics": metrics,
+                "environment": environment(),
+            },
+        )
     return metrics
 
 

@@ -323,6 +323,15 @@ class TraceWriter:
                 amodal = gt.by_id(gt.target_id).amodal.astype(np.uint8) * 255
                 cv2.imwrite(str(self.out / f"{stem}_target_amodal.png"), amodal)
                 files["target_amodal"] = f"{stem}_target_amodal.png"
+        else:  # image-only perception: the labels are the tree's own segmentation
+            masks = _bb("masks") or ()
+            if masks:
+                labels = np.full(obs.rgb.shape[:2], NO_LABEL, np.uint8)
+                for m in masks:
+                    labels[m.mask] = m.id
+                cv2.imwrite(str(self.out / f"{stem}_labels.png"), labels)
+                files.update(labels=f"{stem}_labels.png", labels_from="segmentation")
+                files["target_id"] = _bb("target_id")
         self._obs, self._obs_files = obs, files
         return {**files, "new": True}
 
