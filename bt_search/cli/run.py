@@ -170,7 +170,7 @@ def run_one(
             write_png(out / "after.png", draw_observation(after, caption=f"after: {verdict}"))
             if images:
                 write_png(out / "episode.png", contact_sheet(images))
-            record = {**result.to_json(), "environment": environment()}
+            record = {**result.to_json(), **provenance(backend_options)}
             (out / "result.json").write_text(json.dumps(record, indent=2) + "\n")
         return result, texts["tree"]
     finally:
@@ -179,6 +179,19 @@ def run_one(
         if writer is not None:
             writer.close()
         backend.close()
+
+
+def provenance(options: dict | None) -> dict:
+    """What a result record says of where it came from: the environment stamp, and with
+    image-only perception the backend options and the checkpoints' digests."""
+    out: dict = {"environment": environment()}
+    if options:
+        out["backend_options"] = dict(options)
+        if options.get("perception") == "image":
+            from primitives.learned.checkpoint import digests
+
+            out["models"] = digests()
+    return out
 
 
 def dataset_heap(path: str | Path, index: int):
@@ -258,7 +271,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         backend_options={**backend_options(args), **robot_options(args)},
     )
     if args.json:
-        print(json.dumps({**result.to_json(), "environment": environment()}))
+        print(json.dumps({**result.to_json(), **provenance(backend_options(args))}))
     else:
         _print_result(result, out)
         if trace is not None:

@@ -172,6 +172,15 @@ def _init_worker(overrides: list[str], backend_options: dict | None = None) -> N
     )
 
 
+def _models() -> dict:
+    """The checkpoints this worker's image-only episodes use (digests, read once)."""
+    if "models" not in _WORKER:
+        from primitives.learned.checkpoint import digests
+
+        _WORKER["models"] = digests()
+    return _WORKER["models"]
+
+
 def _heap_for(item: dict):
     if item["path"] is not None:
         datasets = _WORKER["datasets"]
@@ -227,6 +236,8 @@ def run_unit(items: list[dict]) -> list[dict]:
                 record = {**result.to_json(), **keys}
                 if _WORKER["backend_options"]:
                     record["backend_options"] = _WORKER["backend_options"]
+                    if _WORKER["backend_options"].get("perception") == "image":
+                        record["models"] = _models()
         except Exception as e:  # noqa: BLE001 - recorded, reported at the end
             record = {
                 **keys,

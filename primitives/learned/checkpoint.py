@@ -43,6 +43,18 @@ def default_path(kind: str) -> Path:
     return models_dir() / FILES[kind]
 
 
+def digests() -> dict[str, str | None]:
+    """sha256 (first 16 hex digits) of each default checkpoint file, None where missing:
+    what a result made with the learned pipeline records of its models."""
+    import hashlib
+
+    out: dict[str, str | None] = {}
+    for kind in KINDS:
+        path = default_path(kind)
+        out[kind] = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.exists() else None
+    return out
+
+
 def save(path: str | Path, kind: str, config: dict, state_dict: dict, meta: dict) -> Path:
     """Write a checkpoint atomically (a temporary file, then a rename)."""
     import torch
