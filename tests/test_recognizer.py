@@ -172,21 +172,21 @@ def test_tiny_training_lowers_the_loss(tmp_path):
     def fixed_loss() -> float:
         g = torch.Generator()
         g.manual_seed(0)
-        net.eval()
-        with torch.no_grad():
+        with torch.no_grad():  # batch statistics: the same batch gives the same loss
             return float(rec._loss(net, fixed, g, cpu)[0])
 
     before = fixed_loss()
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
     g = torch.Generator()
     g.manual_seed(1)
-    for _ in range(40):
-        net.train()
+    net.train()
+    for _ in range(60):
         loss = rec._loss(net, sampler.batch(3), g, cpu)[0]
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert fixed_loss() < 0.8 * before
+    after = fixed_loss()
+    assert after < 0.8 * before
 
 
 def test_checkpoint_round_trip(tmp_path, monkeypatch):

@@ -18,16 +18,21 @@ The network itself is :mod:`primitives.learned.recognizer`.
 
 **Training** (``bt-search train recognizer``). A batch is ``GROUP`` models drawn at
 random, each with a partner among its ``HARD_NEIGHBOURS`` nearest models in colour (hard
-negatives), so half of a batch's negatives are similar in colour. Each model gives two
-*anchors* (bank views, randomly rotated and scaled) and two *queries*: a real heap crop of
-it (half of the time, where it has one) or another bank view, randomly rotated and scaled
-and, with probability ``OCCLUDE_P``, with 20-80% of its pixels hidden by a synthetic
-occluder (the paper's appendix recipe; here the occluder is a half-plane or a disc whose
-edge is placed so that it covers exactly the drawn fraction). Every anchor is scored
-against every query of the batch (the encoder runs once per crop, the head on all
-pairs); the loss is binary cross-entropy, averaged over the positive and the negative
-pairs separately. Heaps whose index is a multiple of ``VAL_EVERY`` are held out and
-scored at the end as :func:`evaluate` scores (a validation on the training split).
+negatives: every model in a batch meets one of a similar colour). The view bank is the
+data set's bank plus the training heaps' target views. Each model gives two *anchors*
+(views, randomly rotated and scaled) and two *queries*: a real heap crop of it (half of
+the time, where it has one) or another view, randomly rotated and scaled and, with
+probability ``OCCLUDE_P`` (a third of that for heap crops, already occluded), with
+20-80% of its pixels hidden by a synthetic occluder (the paper's appendix recipe; here
+the occluder is a half-plane or a disc whose edge is placed so that it covers exactly
+the drawn fraction). Every anchor is scored against every query of the batch (the
+encoder runs once per crop, the head on all pairs); the loss is binary cross-entropy,
+averaged over the positive and the negative pairs separately, plus the mean over each
+query's ``HARD_PER_QUERY`` hardest negatives. Heaps whose index is a multiple of
+``VAL_EVERY`` are held out and scored at the end as :func:`evaluate` scores (a
+validation on the training split), under each rule of combining the k views; the
+checkpoint keeps the rule with the fewest errors (false targets plus targets not found;
+the paper's ``max`` on a tie).
 
 **Evaluation** (``bt-search eval recognizer``): fresh heaps of the *test* split (objects
 never seen in training), scored on their ground-truth modal masks (segmentation is
@@ -79,6 +84,7 @@ GROUP = 16
 HARD_NEIGHBOURS = 6
 OCCLUDE_P = 0.6
 HEAP_P = 0.5
+HARD_PER_QUERY = 2
 VAL_EVERY = 10
 DEFAULT_EPOCHS = 8
 STEPS_PER_EPOCH = 200
@@ -433,7 +439,10 @@ def _loss(net, batch, gen, device):
     bce = functional.binary_cross_entropy_with_logits(logits, same.float(), reduction="none")
     pos = bce[same].mean()
     neg = bce[~same].mean()
-    return pos + neg, logits.detach(), same
+    # the hardest negatives of each query: a mask's score is its best view's, and a heap's
+    # call its best mask's, so the tail of the negative scores is what makes false targets
+    hard = bce.masked_fill(same, 0.0).topk(HARD_PER_QUERY, dim=0).values.mean()
+    return pos + neg + hard, logits.detach(), same
 
 
 def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict:
@@ -480,12 +489,15 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
             )
     net.eval().cpu()
     train_seconds = time.perf_counter() - t0
-    val = validate(Recognizer(net), d, val_scenes)
+    by_rule = validate(Recognizer(net), d, val_scenes)
+    rule = choose_rule(by_rule)
     metrics = {
         "loss": history[-1] if history else None,
         "loss_history": history,
         "train_seconds": round(train_seconds, 1),
-        "validation": val,
+        "combine": rule,
+        "validation": by_rule[rule],
+        "validation_by_rule": by_rule,
     }
     meta = {
         "command": " ".join(["bt-search", *sys.argv[1:]]) if sys.argv else "",
@@ -494,6 +506,7 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
         "steps": steps,
         "device": device,
         "seed": int(seed),
+        "combine": rule,
         "metrics": metrics,
         "environment": d["meta"].get("environment"),
     }
@@ -502,8 +515,9 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
 
 
 def validate(model, d: dict, val_scenes: np.ndarray) -> dict:
-    """The eval metrics on held-out heaps of a data set (its crops against its target views)."""
-    from primitives.learned.recognizer import SIZE as S
+    """The eval metrics on held-out heaps of a data set (its crops against its target
+    views), for each rule of combining the views: {rule: metrics}."""
+    from primitives.learned.recognizer import COMBINE, combine_views
 
     heaps = []
     for s in val_scenes:
@@ -515,21 +529,35 @@ def validate(model, d: dict, val_scenes: np.ndarray) -> dict:
         cov = d["crop_cov"][sel].astype(np.float32) / 255.0
         vcol = d["tview_col"][vsel].astype(np.float32) / 255.0
         vcov = d["tview_cov"][vsel].astype(np.float32) / 255.0
-        assert col.shape[-1] == S
-        scores = _score_crops(model, col, cov, vcol, vcov)
+        pair = _pair_scores(model, col, cov, vcol, vcov)
         target = d["crop_target"][sel]
         visible = float(d["crop_visible"][sel][target][0]) if target.any() else 0.0
-        heaps.append((scores, target, visible))
-    return heap_metrics(heaps)
+        heaps.append((pair, target, visible))
+    return {
+        rule: heap_metrics([(combine_views(p, rule), t, v) for p, t, v in heaps])
+        for rule in COMBINE
+    }
 
 
-def _score_crops(model, col, cov, vcol, vcov) -> np.ndarray:
+def choose_rule(by_rule: dict) -> str:
+    """The view rule with the fewest errors on validation: false targets plus targets not
+    found (``max``, the paper's, on a tie)."""
+
+    def errors(m: dict) -> float:
+        found = m["found_rate"] if m["found_rate"] == m["found_rate"] else 1.0  # nan: none
+        false = m["false_target_rate"] if m["false_target_rate"] == m["false_target_rate"] else 0
+        return false + (1.0 - found)
+
+    return min(by_rule, key=lambda r: (errors(by_rule[r]), r != "max"))
+
+
+def _pair_scores(model, col, cov, vcol, vcov) -> np.ndarray:
     import torch
 
     with torch.inference_mode():
         a = model.net.embed(network_input(col, cov))
         b = model.net.embed(network_input(vcol, vcov))
-        return torch.sigmoid(model.net.pair_logits(a, b).double()).amax(dim=1).numpy()
+        return torch.sigmoid(model.net.pair_logits(a, b).double()).numpy()
 
 
 # ---- evaluation -------------------------------------------------------------------------

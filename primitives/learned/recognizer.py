@@ -15,11 +15,15 @@ appended to it.
 The learned similarity head takes ``|a - b|`` and ``a * b`` of two embeddings (symmetric
 in the pair) through a two-layer MLP to one logit; ``sigmoid`` of it is the pair score.
 
-**Views.** A mask's score is the **maximum** of its pair scores over the k views (the
-paper's rule): a view shows the target in one random pose, and a heap shows it in
-another, so one close view is evidence while a mean would let the views in other poses
-pull a true match down. The views' embeddings are computed once per set of views and
-kept (an episode shows the same views at every step).
+**Views.** A mask's score combines its k pair scores, by the rule the checkpoint names
+(``meta["combine"]``, chosen by training on held-out training-split heaps; the
+paper's rule, the **maximum**, where a checkpoint names none). ``max``: a view shows
+the target in one random pose and the heap in another, so one close view is evidence;
+``mean``: a wrong object of the target's colour often matches one view by chance (a
+similar silhouette in one pose) but rarely all of them, so the mean calls fewer wrong
+objects the target and costs little on the target itself, whose views mostly agree.
+The views' embeddings are computed once per set of views and kept (an episode shows
+the same views at every step).
 
 Inference is deterministic (eval mode, no randomness, one fixed order of operations) and
 batched: all masks of a heap go through the encoder at once.
@@ -42,6 +46,8 @@ GREY = 0.5
 """The neutral background a crop's non-object pixels are set to (colour in [0, 1])."""
 N_STATS = 13
 """Colour statistics appended to the embedding (see :func:`crop_stats`)."""
+COMBINE = ("max", "mean")
+"""Rules that make a mask's score of its pair scores over the k views."""
 
 
 def _torch():
@@ -194,9 +200,12 @@ def make_network(width: int = 24, embed: int = 96, hidden: int = 128):
 class Recognizer:
     """A trained Siamese network and its scoring of masks against reference views."""
 
-    def __init__(self, net, meta: dict | None = None) -> None:
+    def __init__(self, net, meta: dict | None = None, combine: str | None = None) -> None:
         self.net = net.eval()
         self.meta = dict(meta or {})
+        self.combine = combine or self.meta.get("combine") or "max"
+        if self.combine not in COMBINE:
+            raise ValueError(f"unknown view rule {self.combine!r} (known: {', '.join(COMBINE)})")
         self._views_key: tuple | None = None
         self._views_embedding = None
 
@@ -232,11 +241,18 @@ class Recognizer:
             return torch.sigmoid(logits.double()).numpy()
 
     def scores(self, rgb: np.ndarray, masks: Sequence[np.ndarray], views: Sequence) -> list[float]:
-        """Each mask's target score in [0, 1]: its best pair score over the views (0 for an
-        empty mask or without views)."""
-        s = self.pair_scores(rgb, masks, views)
-        out = s.max(axis=1) if s.shape[1] else np.zeros(len(masks))
+        """Each mask's target score in [0, 1]: its pair scores over the views combined by
+        :attr:`combine` (0 for an empty mask or without views)."""
+        out = combine_views(self.pair_scores(rgb, masks, views), self.combine)
         return [float(x) if np.any(m) else 0.0 for x, m in zip(out, masks, strict=True)]
+
+
+def combine_views(pair: np.ndarray, rule: str) -> np.ndarray:
+    """(M,) mask scores from (M,k) pair scores by ``rule`` (one of COMBINE); 0 without views."""
+    pair = np.asarray(pair, dtype=float)
+    if not pair.shape[1]:
+        return np.zeros(len(pair))
+    return pair.max(axis=1) if rule == "max" else pair.mean(axis=1)
 
 
 def load_recognizer(path: str | Path) -> Recognizer:
