@@ -201,10 +201,25 @@ def test_checkpoint_round_trip(tmp_path, monkeypatch):
     blob = torch.load(out, weights_only=True)
     assert blob["config"] == {"width": 8, "embed": 16, "hidden": 32}
     assert blob["meta"]["epochs"] == 2
+    assert model.combine == blob["meta"]["combine"] and model.bias == blob["meta"]["logit_bias"]
     again = load_recognizer(out)
     rgb, m = blob_image((200, 40, 40), (120, 160), (12, 18))
     views = [TargetView(rgb, m)]
     assert model.scores(rgb, [m], views) == again.scores(rgb, [m], views)
+
+
+def test_calibration_puts_the_threshold_between_targets_and_the_rest():
+    # targets' pair logits near -1 (score 0.27), the others' near -6: only a bias of about
+    # +3.2 or more calls the targets, and one of more than about +8 would call the rest
+    rng = np.random.default_rng(0)
+    heaps = []
+    for _ in range(20):
+        logits = np.concatenate([rng.normal(-1, 0.1, (1, 5)), rng.normal(-6, 0.1, (6, 5))])
+        heaps.append((logits, np.array([True] + [False] * 6), 0.9))
+    rule, bias, report = rec.calibrate(heaps)
+    assert rule == "max" and 3.2 < bias <= 6.0
+    assert report["max"]["found_rate"] == 1.0 and report["max"]["false_target_rate"] == 0.0
+    assert report["max"]["at_bias_0"]["found_rate"] == 0.0
 
 
 def test_missing_or_corrupt_checkpoint_is_a_one_line_error(tmp_path):

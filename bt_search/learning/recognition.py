@@ -30,9 +30,10 @@ encoder runs once per crop, the head on all pairs); the loss is binary cross-ent
 averaged over the positive and the negative pairs separately, plus the mean over each
 query's ``HARD_PER_QUERY`` hardest negatives. Heaps whose index is a multiple of
 ``VAL_EVERY`` are held out and scored at the end as :func:`evaluate` scores (a
-validation on the training split), under each rule of combining the k views; the
-checkpoint keeps the rule with the fewest errors (false targets plus targets not found;
-the paper's ``max`` on a tie).
+validation on the training split), under each rule of combining the k views and each
+logit bias of ``BIASES``; the checkpoint keeps the rule and bias with the fewest errors
+(false targets plus targets not found; the paper's ``max`` on a tie): a calibration of
+where t_r = 0.9 falls, since the loss puts it nowhere in particular.
 
 **Evaluation** (``bt-search eval recognizer``): fresh heaps of the *test* split (objects
 never seen in training), scored on their ground-truth modal masks (segmentation is
@@ -86,6 +87,8 @@ OCCLUDE_P = 0.6
 HEAP_P = 0.5
 HARD_PER_QUERY = 2
 VAL_EVERY = 10
+BIASES = tuple(np.round(np.arange(-4.0, 6.01, 0.25), 2))
+"""Logit biases tried on the held-out heaps (see :func:`calibrate`)."""
 DEFAULT_EPOCHS = 8
 STEPS_PER_EPOCH = 200
 LR = 2e-3
@@ -489,14 +492,14 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
             )
     net.eval().cpu()
     train_seconds = time.perf_counter() - t0
-    by_rule = validate(Recognizer(net), d, val_scenes)
-    rule = choose_rule(by_rule)
+    rule, bias, by_rule = calibrate(validate(Recognizer(net), d, val_scenes))
     metrics = {
         "loss": history[-1] if history else None,
         "loss_history": history,
         "train_seconds": round(train_seconds, 1),
         "combine": rule,
-        "validation": by_rule[rule],
+        "logit_bias": bias,
+        "validation": {k: v for k, v in by_rule[rule].items() if k != "at_bias_0"},
         "validation_by_rule": by_rule,
     }
     meta = {
@@ -507,6 +510,7 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
         "device": device,
         "seed": int(seed),
         "combine": rule,
+        "logit_bias": bias,
         "metrics": metrics,
         "environment": d["meta"].get("environment"),
     }
@@ -514,11 +518,9 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     return metrics
 
 
-def validate(model, d: dict, val_scenes: np.ndarray) -> dict:
-    """The eval metrics on held-out heaps of a data set (its crops against its target
-    views), for each rule of combining the views: {rule: metrics}."""
-    from primitives.learned.recognizer import COMBINE, combine_views
-
+def validate(model, d: dict, val_scenes: np.ndarray) -> list:
+    """Per held-out heap of a data set: (pair logits of its crops against its target views
+    (M,k), is-target (M,), the target's visible fraction)."""
     heaps = []
     for s in val_scenes:
         sel = np.flatnonzero(d["crop_scene"] == s)
@@ -529,35 +531,49 @@ def validate(model, d: dict, val_scenes: np.ndarray) -> dict:
         cov = d["crop_cov"][sel].astype(np.float32) / 255.0
         vcol = d["tview_col"][vsel].astype(np.float32) / 255.0
         vcov = d["tview_cov"][vsel].astype(np.float32) / 255.0
-        pair = _pair_scores(model, col, cov, vcol, vcov)
         target = d["crop_target"][sel]
         visible = float(d["crop_visible"][sel][target][0]) if target.any() else 0.0
-        heaps.append((pair, target, visible))
-    return {
-        rule: heap_metrics([(combine_views(p, rule), t, v) for p, t, v in heaps])
-        for rule in COMBINE
-    }
+        heaps.append((_pair_logits(model, col, cov, vcol, vcov), target, visible))
+    return heaps
 
 
-def choose_rule(by_rule: dict) -> str:
-    """The view rule with the fewest errors on validation: false targets plus targets not
-    found (``max``, the paper's, on a tie)."""
+def calibrate(heaps: list) -> tuple[str, float, dict]:
+    """The view rule and logit bias with the fewest errors on ``heaps`` (from
+    :func:`validate`): false targets plus targets not found. Ties go to ``max`` (the
+    paper's rule), then to the middle of the tied biases. Returns (rule, bias, {rule:
+    metrics at its best bias and at bias 0})."""
+    from primitives.learned.recognizer import COMBINE, combine_views
+
+    def metrics(rule: str, bias: float) -> dict:
+        return heap_metrics(
+            [(combine_views(1 / (1 + np.exp(-(p + bias))), rule), t, v) for p, t, v in heaps]
+        )
 
     def errors(m: dict) -> float:
         found = m["found_rate"] if m["found_rate"] == m["found_rate"] else 1.0  # nan: none
         false = m["false_target_rate"] if m["false_target_rate"] == m["false_target_rate"] else 0
-        return false + (1.0 - found)
+        return round(false + (1.0 - found), 6)
 
-    return min(by_rule, key=lambda r: (errors(by_rule[r]), r != "max"))
+    report, best = {}, None
+    for rule in COMBINE:
+        table = [(b, metrics(rule, b)) for b in BIASES]
+        least = min(errors(m) for _, m in table)
+        tied = [b for b, m in table if errors(m) == least]
+        b = float(tied[len(tied) // 2])
+        report[rule] = {"logit_bias": b, **metrics(rule, b), "at_bias_0": metrics(rule, 0.0)}
+        key = (least, rule != "max")
+        if best is None or key < best[0]:
+            best = (key, rule, b)
+    return best[1], best[2], report
 
 
-def _pair_scores(model, col, cov, vcol, vcov) -> np.ndarray:
+def _pair_logits(model, col, cov, vcol, vcov) -> np.ndarray:
     import torch
 
     with torch.inference_mode():
         a = model.net.embed(network_input(col, cov))
         b = model.net.embed(network_input(vcol, vcov))
-        return torch.sigmoid(model.net.pair_logits(a, b).double()).numpy()
+        return model.net.pair_logits(a, b).double().numpy()
 
 
 # ---- evaluation -------------------------------------------------------------------------

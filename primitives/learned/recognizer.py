@@ -22,7 +22,10 @@ the target in one random pose and the heap in another, so one close view is evid
 ``mean``: a wrong object of the target's colour often matches one view by chance (a
 similar silhouette in one pose) but rarely all of them, so the mean calls fewer wrong
 objects the target and costs little on the target itself, whose views mostly agree.
-The views' embeddings are computed once per set of views and kept (an episode shows
+A pair score is ``sigmoid(logit + meta["logit_bias"])``: the bias (0 where a checkpoint
+names none) is chosen with the rule, so that the threshold t_r = 0.9 falls where the
+held-out heaps make the fewest errors. The views' embeddings are computed once per set
+of views and kept (an episode shows
 the same views at every step).
 
 Inference is deterministic (eval mode, no randomness, one fixed order of operations) and
@@ -204,6 +207,7 @@ class Recognizer:
         self.net = net.eval()
         self.meta = dict(meta or {})
         self.combine = combine or self.meta.get("combine") or "max"
+        self.bias = float(self.meta.get("logit_bias", 0.0))
         if self.combine not in COMBINE:
             raise ValueError(f"unknown view rule {self.combine!r} (known: {', '.join(COMBINE)})")
         self._views_key: tuple | None = None
@@ -238,7 +242,7 @@ class Recognizer:
         with torch.inference_mode():
             a = self._embed(col, cov)
             logits = self.net.pair_logits(a, self.view_embeddings(views))
-            return torch.sigmoid(logits.double()).numpy()
+            return torch.sigmoid(logits.double() + self.bias).numpy()
 
     def scores(self, rgb: np.ndarray, masks: Sequence[np.ndarray], views: Sequence) -> list[float]:
         """Each mask's target score in [0, 1]: its pair scores over the views combined by
