@@ -94,6 +94,17 @@ def test_tiny_training_lowers_the_loss():
     assert metrics["history"][-1]["balanced_accuracy"] > 0.8
 
 
+def test_rollout_calibration_recovers_platt_parameters():
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0.01, 0.99, 4000)
+    truth = (0.5, -1.0)
+    success = rng.random(4000) < gq.calibrated(p, truth)
+    a, b = grasps.fit_calibration(list(zip(p, success, strict=True)))
+    assert abs(a - 0.5) < 0.1 and abs(b + 1.0) < 0.15
+    q = gq.calibrated(np.array([0.1, 0.5, 0.9]), (a, b))
+    assert np.all(np.diff(q) > 0)  # monotone: the CEM's choice does not change
+
+
 def test_checkpoint_round_trip(tmp_path):
     kind = "gqcnn-pj"
     torch.manual_seed(0)

@@ -25,7 +25,11 @@ holds both kinds (``pj_*`` and ``suction_*`` arrays: crops float16, scalars, lab
 qualities, scene index).
 
 **Training**: the GQ-CNN of :mod:`primitives.learned.gqcnn` by Adam on a class-weighted
-cross entropy, with the crop's symmetries as augmentation, validated on 10% of the scenes.
+cross entropy, with the crop's symmetries as augmentation, validated on 10% of the scenes;
+then its probability is calibrated against real rollouts on fresh training-split heaps
+(Platt scaling, :func:`calibrate`), so that a plan's quality is a success probability
+(the class weights train for an even prior, and the mesh labels are not the rollouts).
+The classification metrics are of the network's own probability.
 
 **Evaluation**: fresh test-split heaps labelled the same way (balanced accuracy and
 precision at 0.5 against the mesh labels), the time of a whole plan, and a reliability
@@ -79,6 +83,8 @@ EVAL_COUNT = 40
 ROLLOUT_SCENES = 40
 ROLLOUT_OBJECTS = 4
 BINS = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0000001)
+CALIBRATION_COUNT = 120  # training-split heaps whose rollouts calibrate a trained network
+CALIBRATION_SEED = 5000
 TRAIN_THREADS = 1  # on the shared 2-core machine one thread trained 2.6x faster than two
 TRAIN = {"epochs": 8, "batch": 256, "lr": 2e-3, "weight_decay": 1e-4, "width": 16, "hidden": 128}
 
@@ -470,6 +476,9 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
         log=lambda s: print(s, file=sys.stderr),
     )
     last = metrics["history"][-1] if metrics["history"] else {}
+    t0 = time.perf_counter()
+    cal = calibrate(gq.GQCNNPolicy(net.eval(), kind))
+    cal["calibration_seconds"] = round(time.perf_counter() - t0, 1)
     save(
         out,
         kind,
@@ -482,11 +491,14 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
             "label_threshold": LABEL_THRESHOLD,
             "metrics": {k: v for k, v in metrics.items() if k != "history"} | last,
             "environment": meta.get("environment"),
+            **cal,
         },
     )
-    return {k: v for k, v in metrics.items() if k != "history"} | {
-        k: v for k, v in last.items() if k not in ("epoch", "seconds")
-    }
+    return (
+        {k: v for k, v in metrics.items() if k != "history"}
+        | {k: v for k, v in last.items() if k not in ("epoch", "seconds")}
+        | cal
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -501,6 +513,97 @@ def rollout(b, action) -> bool:
     b.start(action)
     r = b.poll()
     return r is not None and r.lifted is not None and r.lifted == action.object_id
+
+
+def candidate_rollouts(b, policy, chosen, seed) -> list[tuple[float, bool]]:
+    """Rollouts of a plan's chosen grasp and of one scored candidate from each lower
+    quality bin (drawn with ``seed``): ``[(quality, success), ...]``, the chosen first."""
+    rows = [(float(chosen.quality), rollout(b, chosen))]
+    rng = np.random.default_rng(seed)
+    q = policy.last[2]
+    for lo, hi in zip(BINS[:-2], BINS[1:-1], strict=True):
+        pool = np.flatnonzero((q >= lo) & (q < hi))
+        if len(pool):
+            g = policy.grasp_of(int(rng.choice(pool)))
+            rows.append((float(g.quality), rollout(b, g)))
+    return rows
+
+
+def fit_calibration(rows: list[tuple[float, bool]], l2: float = 1.0) -> tuple[float, float]:
+    """Platt scaling ``(a, b)``: the logistic regression of rollout success on the logit of
+    the network's probability, by damped Newton steps, with a ridge ``l2`` pulling towards
+    the identity map ``(1, 0)``."""
+    q = np.clip(np.array([r[0] for r in rows], dtype=float), 1e-4, 1 - 1e-4)
+    y = np.array([r[1] for r in rows], dtype=float)
+    X = np.stack([np.log(q / (1 - q)), np.ones(len(q))], axis=1)
+    w0 = np.array([1.0, 0.0])
+    sign = 2 * y - 1
+
+    def loss(w):
+        return float(np.logaddexp(0.0, -sign * (X @ w)).sum() + 0.5 * l2 * ((w - w0) ** 2).sum())
+
+    w = w0.copy()
+    for _ in range(100):
+        z = np.clip(X @ w, -30, 30)
+        p = 1.0 / (1.0 + np.exp(-z))
+        grad = X.T @ (p - y) + l2 * (w - w0)
+        hess = (X * (p * (1 - p))[:, None]).T @ X + l2 * np.eye(2)
+        step = np.linalg.solve(hess, grad)
+        t, base = 1.0, loss(w)
+        while loss(w - t * step) > base and t > 1e-6:
+            t /= 2
+        w = w - t * step
+        if np.abs(t * step).max() < 1e-9:
+            break
+    return float(w[0]), float(w[1])
+
+
+def calibrate(policy, count: int = CALIBRATION_COUNT, seed: int = CALIBRATION_SEED) -> dict:
+    """Fit ``policy``'s calibration to rollouts on ``count`` training-split heaps (never the
+    test split): the chosen grasp and one lower-bin candidate of each plan on the 4 most
+    visible objects. Sets ``policy.calibration``; returns it with the rollout count."""
+    policy.calibration = None
+    rows: list[tuple[float, bool]] = []
+    for i, b, obs in ds.scenes(count, seed, "train"):
+        visible = sorted(
+            (o for o in obs.ground_truth.objects if int(o.modal.sum()) >= 200),
+            key=lambda o: -int(o.modal.sum()),
+        )[:ROLLOUT_OBJECTS]
+        for o in visible:
+            g, _ = policy.plan(
+                obs.depth, obs.K, obs.T_world_camera, o.modal, o.id, obs.bin.floor_z, seed=i
+            )
+            if g is not None:
+                rows.extend(candidate_rollouts(b, policy, g, [seed, i, o.id, 0xCA2]))
+    a, bias = fit_calibration(rows) if len(rows) >= 20 else (1.0, 0.0)
+    if a > 0:
+        policy.calibration = (a, bias)
+    return {
+        "calibration": list(policy.calibration) if policy.calibration else None,
+        "calibration_rollouts": len(rows),
+        "calibration_success_rate": round(float(np.mean([r[1] for r in rows])), 4)
+        if rows
+        else None,
+        "calibration_heaps": {"count": count, "seed": seed, "split": "train"},
+        "calibration_table": reliability(rows),
+    }
+
+
+def recalibrate(path: Path, kind: str) -> dict:
+    """Refit the rollout calibration of checkpoint ``path`` in place (what :func:`train`
+    does after fitting), keeping its weights and the rest of its meta."""
+    import torch
+
+    from primitives.learned.checkpoint import load, save
+
+    torch.set_num_threads(1)
+    blob = load(path, kind)
+    policy = gq.load_gqcnn(path, kind)
+    t0 = time.perf_counter()
+    cal = calibrate(policy)
+    cal["calibration_seconds"] = round(time.perf_counter() - t0, 1)
+    save(path, kind, blob["config"], blob["state_dict"], {**blob["meta"], **cal})
+    return cal
 
 
 def reliability(rows: list[tuple[float, bool]]) -> list[dict]:
@@ -561,23 +664,17 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
             if i >= ROLLOUT_SCENES or n_obj >= ROLLOUT_OBJECTS:
                 continue
             mesh_g, _ = mesh_planner.grasp(exact, o.id, POLICY_OF[kind], "mesh")
-            for name, g in (("mesh", mesh_g), ("image", img_g)):
-                if g is None:
-                    continue
-                ok = rollout(b, g)
-                rows[name].append((float(g.quality), ok))
-                if name == "image":
-                    rows["image_candidates"].append((float(g.quality), ok))
-                rollout_outcomes[name][0] += 1
-                rollout_outcomes[name][1] += int(ok)
-            if img_g is not None:  # scored candidates below the best: one per lower bin
-                rng = np.random.default_rng([seed, i, o.id, 0xCA1])
-                q = policy.last[2]
-                for lo, hi in ((0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 0.9)):
-                    pool = np.flatnonzero((q >= lo) & (q < hi))
-                    if len(pool):
-                        g = policy.grasp_of(int(rng.choice(pool)))
-                        rows["image_candidates"].append((float(g.quality), rollout(b, g)))
+            if mesh_g is not None:
+                ok = rollout(b, mesh_g)
+                rows["mesh"].append((float(mesh_g.quality), ok))
+                rollout_outcomes["mesh"][0] += 1
+                rollout_outcomes["mesh"][1] += int(ok)
+            if img_g is not None:
+                tried = candidate_rollouts(b, policy, img_g, [seed, i, o.id, 0xCA1])
+                rows["image"].append(tried[0])
+                rows["image_candidates"].extend(tried)
+                rollout_outcomes["image"][0] += 1
+                rollout_outcomes["image"][1] += int(tried[0][1])
             b.reset(b.heap)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     y = arrays.get(f"{prefix}_label", np.zeros(0))

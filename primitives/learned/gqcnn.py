@@ -24,7 +24,8 @@ higher than their tips (or a palm that meets the top of the gap) and suction too
 cylinder meets the surface are dropped before scoring. The policy samples, scores,
 keeps the elite fraction and resamples around it (a kernel mixture on the elites,
 shrinking), a few rounds, and returns the best grasp with quality = the network's
-probability. Everything is deterministic given the seed.
+probability (mapped through the checkpoint's Platt calibration against real rollouts,
+where it has one). Everything is deterministic given the seed.
 
 World coordinates come from ``K`` and ``T_world_camera`` (a camera looking down on
 the bin: the grasps approach along the optical axis or the surface normal).
@@ -607,9 +608,12 @@ class GQCNNPolicy:
         self.suction_spec = SuctionSpec()
         self.cem = CEMSettings()
         self.last: tuple | None = None  # (image, candidates, qualities, object id)
+        cal = self.meta.get("calibration")
+        self.calibration = (float(cal[0]), float(cal[1])) if cal and len(cal) == 2 else None
 
     def predict(self, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
-        """Probability of success (N,) of each input."""
+        """Probability of success (N,) of each input: the network's, mapped through the
+        checkpoint's rollout calibration where it has one (see :func:`calibrated`)."""
         import torch
 
         if len(crops) == 0:
@@ -618,7 +622,7 @@ class GQCNNPolicy:
             x = torch.from_numpy(np.ascontiguousarray(crops[:, None], dtype=np.float32))
             s = torch.from_numpy(np.ascontiguousarray(scalars, dtype=np.float32))
             p = torch.softmax(self.net(x, s), dim=1)[:, 1]
-        return p.numpy().astype(float)
+        return calibrated(p.numpy().astype(float), self.calibration)
 
     def plan(
         self,
@@ -800,6 +804,16 @@ def perturb_suction(
         c.u[pick] + rng.normal(0, cem.jitter_px * scale, n),
         c.v[pick] + rng.normal(0, cem.jitter_px * scale, n),
     )
+
+
+def calibrated(p: np.ndarray, calibration: tuple[float, float] | None) -> np.ndarray:
+    """``sigmoid(a * logit(p) + b)`` with ``calibration = (a, b)`` (Platt scaling fitted to
+    rollouts), or ``p`` itself without one."""
+    if calibration is None:
+        return p
+    a, b = calibration
+    q = np.clip(p, 1e-6, 1 - 1e-6)
+    return 1.0 / (1.0 + np.exp(-(a * np.log(q / (1 - q)) + b)))
 
 
 def _near(P: np.ndarray, Q: np.ndarray, radius: float) -> np.ndarray:
