@@ -148,3 +148,12 @@ def test_missing_and_corrupt_checkpoints_are_one_line_errors(tmp_path, capsys):
         assert main(["eval", "segmenter", "--checkpoint", str(path), "--count", "1"]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and str(path) in err and words in err
+
+
+def test_the_shipped_segmenter_beats_the_classical_baseline():
+    from bt_search.learning.segmentation import evaluate
+
+    m = evaluate("segmenter", 4, 2026, None)  # models/segmenter.pt on 4 test-split scenes
+    assert m["split"] == "test" and m["scenes"] == 4
+    assert m["ap50"] > m["baseline_ap50"] + 0.05
+    assert m["ap50"] >= 0.8

@@ -215,3 +215,24 @@ def test_a_collision_stop_retracts_along_the_plan(vc):
     assert sent[i + 1] == "1 #" and sent[i + 2] == sent[3]  # 3: the plan's pre-grasp
     assert sent[i + 3 :] == ["5 0 #", sent[-1]] and sent[-1].startswith("2 220.0 380.0 360.0")
     assert oid in w.bodies and not vc.truth.dropped  # nothing was lifted
+
+
+def test_a_paper_robot_tree_with_the_shipped_learned_pipeline(vc, tmp_path, grasp_cache):
+    # trees/yumi/ runs the paper's trees with the robot's thresholds and `auto` perception:
+    # on the robot that is the learned segmenter, the Siamese recognizer and the GQ-CNNs
+    write_target_views(vc.target_views(), tmp_path / "target")
+    backend = YumiBackend(
+        robot=vc.robot_address, camera=vc.camera_address, target_images=tmp_path / "target"
+    )
+    tree = load_tree(Path(__file__).parents[1] / "trees" / "yumi" / "largest_first_push.yaml")
+    try:
+        result = run_episode(
+            tree, backend, RobotHeap(6), 0, planner=GraspPlanner(cache_dir=grasp_cache)
+        )
+    finally:
+        backend.close()
+    assert result.n_actions >= 1 and result.timing["perception"] > 0
+    assert result.failure_mode != "robot_error"
+    # what the tree believed agrees with the simulated cell: a lifted target is really out
+    assert result.success == vc.truth.target_extracted
+    assert not _yumi_threads()

@@ -26,6 +26,10 @@ SHARD = 100
 MIN_GT_AREA = 30
 """Objects with fewer visible pixels are not counted (the segment leaf's min_area)."""
 CROP = 128
+TRAIN_THREADS = 1
+"""torch threads for CPU training: on the 2-core machine, shared with data generation, one
+thread trained 2.6x faster than two (the GQ-CNN's measurement; the segmenter's epochs went
+from ~5 to ~1.3 minutes)."""
 DEFAULTS = {"epochs": 12, "batch": 8, "lr": 3e-3, "width": 16}
 
 
@@ -104,7 +108,7 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     x = arrays["x"].astype(np.float32)
     labels = arrays["labels"]
     y = np.stack([_targets(lab) for lab in labels])
-    dev = ds.torch_setup(seed, device, threads=2 if device == "cpu" else None)
+    dev = ds.torch_setup(seed, device, threads=TRAIN_THREADS if device == "cpu" else None)
     cfg = dict(DEFAULTS, epochs=epochs or DEFAULTS["epochs"])
     net = make_network(cfg["width"]).to(dev)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=1e-4)
