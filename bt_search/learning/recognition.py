@@ -89,7 +89,7 @@ HARD_PER_QUERY = 2
 VAL_EVERY = 10
 BIASES = tuple(np.round(np.arange(-4.0, 6.01, 0.25), 2))
 """Logit biases tried on the held-out heaps (see :func:`calibrate`)."""
-DEFAULT_EPOCHS = 8
+DEFAULT_EPOCHS = 16
 STEPS_PER_EPOCH = 200
 LR = 2e-3
 CONFIG = {"width": 16, "embed": 64, "hidden": 128}
@@ -269,8 +269,10 @@ def load_data(data: Path) -> dict:
 
 
 def training_bank(d: dict, scenes_used: np.ndarray) -> dict:
-    """``d`` with its training scenes' target views added to the view bank."""
-    keep = np.isin(d["tview_scene"], scenes_used) & (d["tview_model"] >= 0)
+    """``d`` with its training scenes' target views added to the view bank (those of heaps
+    whose target shows at least ``MIN_AREA`` pixels, i.e. has a heap crop)."""
+    shown = d["crop_scene"][d["crop_target"]]
+    keep = np.isin(d["tview_scene"], np.intersect1d(scenes_used, shown)) & (d["tview_model"] >= 0)
     out = dict(d)
     for k in ("col", "cov", "model"):
         out[f"bank_{k}"] = np.concatenate([d[f"bank_{k}"], d[f"tview_{k}"][keep]])
