@@ -145,7 +145,8 @@ def test_forward_shapes_and_scores():
     empty = np.zeros_like(m)
     s = r.scores(rgb, [m, empty, m], views)
     assert len(s) == 3 and all(0.0 <= v <= 1.0 for v in s)
-    assert s[1] == 0.0 and s[0] == s[2]
+    # the same mask twice in one batch: equal up to the kernels' row-dependent rounding
+    assert s[1] == 0.0 and s[0] == pytest.approx(s[2], abs=1e-6)
     assert r.scores(rgb, [], views) == []
     assert r.scores(rgb, [m], []) == [0.0]
 
