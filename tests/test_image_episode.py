@@ -71,9 +71,16 @@ def test_an_image_only_episode_uses_no_ground_truth(no_mesh_planning, grasp_cach
     assert all(0.0 <= s.quality <= 1.0 for s in result.steps)
 
 
-def test_run_with_image_perception_from_the_command_line(capsys):
+def test_run_with_image_perception_from_the_command_line(capsys, tmp_path):
     tree = str(TREES / "largest_first_push.yaml")
     args = ["--heap-size", "6", "--seed", "3", "--perception", "image", "--split", "test"]
-    assert main(["run", tree, *args, "--json"]) == 0
+    assert main(["run", tree, *args, "--json", "--out", str(tmp_path)]) == 0
     record = json.loads(capsys.readouterr().out)
     assert record["n_actions"] >= 1 and record["timing"]["perception"] > 0
+    # the record names its models; the pictures show the tree's own segmentation
+    assert record["backend_options"] == {"perception": "image", "split": "test"}
+    assert set(record["models"]) == {"segmenter", "recognizer", "gqcnn-pj", "gqcnn-suction"}
+    assert all(record["models"].values())
+    saved = json.loads((tmp_path / "result.json").read_text())
+    assert saved["models"] == record["models"]
+    assert (tmp_path / "before.png").exists() and (tmp_path / "steps" / "step_01.png").exists()

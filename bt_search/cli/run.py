@@ -123,9 +123,20 @@ def run_one(
                 chosen["by"] = recorder.chooser.name
             episode = py_trees.blackboard.Blackboard.get("/episode")
             obs = py_trees.blackboard.Blackboard.get("/observation")
-            first.setdefault("obs", obs)
+            if "obs" not in first:
+                first["obs"] = obs
+                first["seen"] = (
+                    py_trees.blackboard.Blackboard.get("/masks"),
+                    py_trees.blackboard.Blackboard.get("/target_id"),
+                )
             if out is not None and len(episode.steps) > len(frames):
-                frames.append((obs, episode.steps[-1], chosen["by"]))
+                seen = {
+                    "seen": (
+                        py_trees.blackboard.Blackboard.get("/masks"),
+                        py_trees.blackboard.Blackboard.get("/target_id"),
+                    )
+                }
+                frames.append((obs, episode.steps[-1], chosen["by"], seen))
             if capture_tree:
                 text = ascii_tree(bt.root, show_status=True)
                 if status == py_trees.common.Status.SUCCESS and texts["previous"]:
@@ -154,16 +165,23 @@ def run_one(
             after = backend.observe()  # the backend is left in the episode's final state
             before = first.get("obs") or after
             write_png(
-                out / "before.png", draw_observation(before, caption="before: target outlined")
+                out / "before.png",
+                draw_observation(
+                    before,
+                    caption="before: target outlined"
+                    if before.ground_truth is not None
+                    else "before: the tree's segmentation, the recognised target outlined",
+                    **_seen(before, first),
+                ),
             )
             images = []
-            for i, (obs, step, by) in enumerate(frames, 1):
+            for i, (obs, step, by, seen) in enumerate(frames, 1):
                 cap = (
                     f"{i}: {step.primitive} on {step.object} q={step.quality:.2f}"
                     + (f" ({by})" if by else "")
                     + f" -> {step.outcome}"
                 )
-                img = draw_observation(obs, action=step.action, caption=cap)
+                img = draw_observation(obs, action=step.action, caption=cap, **_seen(obs, seen))
                 write_png(out / "steps" / f"step_{i:02d}.png", img)
                 images.append(img)
             verdict = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
@@ -179,6 +197,15 @@ def run_one(
         if writer is not None:
             writer.close()
         backend.close()
+
+
+def _seen(obs, frame: dict) -> dict:
+    """draw_observation's ``masks`` and ``target_id`` for an observation without ground
+    truth: what the tree segmented and recognised (``frame["seen"]``)."""
+    if obs.ground_truth is not None or "seen" not in frame:
+        return {}
+    masks, target = frame["seen"]
+    return {"masks": masks or (), "target_id": target}
 
 
 def provenance(options: dict | None) -> dict:

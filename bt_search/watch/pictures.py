@@ -74,10 +74,15 @@ def draw_observation(
     caption: str = "",
     scale: float = 2.0,
     labels: bool = True,
+    masks: tuple = (),
 ) -> np.ndarray:
     """The colour image (BGR, upscaled) with each visible object outlined (and labelled
     with its id) and the target outlined thick, its whole silhouette dotted (also when it
-    is fully hidden, then shaded too); ``action`` on top; ``caption`` along the top edge."""
+    is fully hidden, then shaded too); ``action`` on top; ``caption`` along the top edge.
+
+    Without ground truth (image-only perception) the outlines are the tree's own
+    segmentation, ``masks`` (ObjectMask), labelled with the mask ids, the recognised
+    target (``target_id``) thick."""
     img = cv2.cvtColor(obs.rgb, cv2.COLOR_RGB2BGR)
     img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
@@ -104,6 +109,15 @@ def draw_observation(
                     img[inside] = (0.6 * img[inside] + 0.4 * np.array(TARGET_BGR)).astype(np.uint8)
                 hidden, _ = cv2.findContours(a, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
                 _dashed(img, hidden, TARGET_BGR)
+    elif masks:
+        for m in masks:
+            if not m.mask.any():
+                continue
+            is_target = m.id == target_id
+            contours, _ = cv2.findContours(up(m.mask), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            colour = TARGET_BGR if is_target else (235, 235, 235)
+            cv2.drawContours(img, contours, -1, colour, 3 if is_target else 1, cv2.LINE_AA)
+            names.append((m.id, m.mask))
     if labels:
         for oid, modal in names:
             _label(img, str(oid), modal, scale)
