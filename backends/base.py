@@ -67,3 +67,7 @@ class Backend(Protocol):
     def status(self) -> BackendStatus: ...
 
     def close(self) -> None: ...
+
+    # optional: ``cancel()`` stops the running action as soon as it safely can (a robot
+    # finishes its current motion and sends nothing more); ``execute`` calls it when the
+    # tree stops it mid-action. A backend whose actions complete inside ``start`` needs none.

@@ -299,3 +299,33 @@ def test_target_uncovered_only_when_nothing_lies_on_the_target(episode_state):
     assert tick(leaf) == S.SUCCESS
     BB.set("/target_id", None)  # not seen: nothing to say about what covers it
     assert tick(leaf) == S.FAILURE
+
+
+class _SlowBackend:
+    """An action that never completes by itself, and records being told to stop."""
+
+    def __init__(self) -> None:
+        self.cancelled = 0
+
+    def start(self, action) -> None:
+        self.action = action
+
+    def poll(self):
+        return None
+
+    def cancel(self) -> None:
+        self.cancelled += 1
+
+
+def test_execute_stopped_mid_action_cancels_it(planner, episode_state):
+    from primitives.types import SuctionGrasp
+
+    backend = _SlowBackend()
+    execute = make("execute", backend, planner)
+    py_trees.blackboard.Blackboard.set("/action", SuctionGrasp(3, (0.0, 0.0, 0.02), quality=0.5))
+    py_trees.blackboard.Blackboard.set("/target_id", None)
+    assert tick(execute) == S.RUNNING and backend.cancelled == 0
+    execute.stop(S.INVALID)  # a higher-priority branch took over, or the episode ended
+    assert backend.cancelled == 1
+    execute.stop(S.INVALID)  # nothing running any more: nothing to cancel
+    assert backend.cancelled == 1

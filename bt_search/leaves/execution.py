@@ -24,6 +24,15 @@ class Execute(Leaf, leaf_name="execute"):
     def initialise(self) -> None:
         self._pending = None
 
+    def terminate(self, new_status: Status) -> None:
+        """Stopped while the backend still moves (a higher-priority branch took over, the
+        episode was interrupted): ask the backend to stop the action, where it can."""
+        if new_status == Status.INVALID and getattr(self, "_pending", None) is not None:
+            cancel = getattr(self.backend, "cancel", None)
+            if callable(cancel):
+                cancel()
+            self._pending = None
+
     def update(self) -> Status:
         episode = self.bb.episode
         if self._pending is None:
