@@ -27,6 +27,19 @@ WALL_MARGIN = 0.004
 """Pixels closer than this (m) to the bin's inner walls (in x, y) are not objects."""
 
 
+def nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """``values`` with every pixel outside ``known`` (H,W) bool set to the value of the
+    nearest ``known`` pixel (by the distance transform's label map); ``known`` must have
+    at least one pixel."""
+    _, nearest = cv2.distanceTransformWithLabels(
+        (~known).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    src = np.zeros(nearest.max() + 1, dtype=values.dtype)
+    vv, uu = np.nonzero(known)
+    src[nearest[vv, uu]] = values[vv, uu]
+    return np.where(known, values, src[nearest])
+
+
 def fill_holes(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(filled depth, valid) with every 0 / non-finite pixel set to the nearest valid one."""
     d = np.asarray(depth, dtype=np.float32)
@@ -35,14 +48,7 @@ def fill_holes(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return d.copy(), valid
     if not valid.any():
         return np.zeros_like(d), valid
-    # nearest valid pixel by the distance transform's label map
-    _, labels = cv2.distanceTransformWithLabels(
-        (~valid).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
-    )
-    src = np.zeros(labels.max() + 1, dtype=np.float32)
-    vv, uu = np.nonzero(valid)
-    src[labels[vv, uu]] = d[vv, uu]
-    return np.where(valid, d, src[labels]), valid
+    return nearest_fill(d, valid), valid
 
 
 @dataclass(frozen=True)
@@ -141,15 +147,8 @@ def grow_regions(seeds: np.ndarray, fg: np.ndarray, min_area: int) -> np.ndarray
     labels = keep[comp]
     if len(big) == 0:
         return labels
-    rest = fg & (labels == 0)
-    if rest.any():
-        _, nearest = cv2.distanceTransformWithLabels(
-            (labels == 0).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
-        )
-        src = np.zeros(nearest.max() + 1, dtype=np.int32)
-        vv, uu = np.nonzero(labels > 0)
-        src[nearest[vv, uu]] = labels[vv, uu]
-        labels = np.where(rest, src[nearest], labels)
+    if (fg & (labels == 0)).any():
+        labels = nearest_fill(labels, labels > 0)
     return np.where(fg, labels, 0).astype(np.int32)
 
 

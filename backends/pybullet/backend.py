@@ -92,6 +92,7 @@ class PybulletBackend:
         self.n_target_views = int(target_views)
         self._sensor_rng = np.random.default_rng(0)
         self._views: tuple = ()
+        self._views_world: World | None = None  # the empty bin the views are rendered in
         self.object_set = object_set if object_set is not None else ObjectSet.default()
         self.object_set.keys(split)  # validates the split name
         self.bin = bin
@@ -245,8 +246,16 @@ class PybulletBackend:
             t0 = time.perf_counter()
             rng = np.random.default_rng([int(heap.seed), SENSOR_STREAM, 1])
             model = self.object_set.model(heap.models[heap.target])
+            if self._views_world is None:
+                self._views_world = World(self.bin, self.world.physics)
             self._views = render_target_views(
-                model, self.n_target_views, rng, self.bin, self.camera, self.sensor
+                model,
+                self.n_target_views,
+                rng,
+                self.bin,
+                self.camera,
+                self.sensor,
+                world=self._views_world,
             )
             self.timers["rendering"] += time.perf_counter() - t0
         return self._views
@@ -356,6 +365,8 @@ class PybulletBackend:
     def close(self) -> None:
         """Disconnect from pybullet (idempotent)."""
         self.world.close()
+        if self._views_world is not None:
+            self._views_world.close()
 
     # ---- extras ------------------------------------------------------------------------
 

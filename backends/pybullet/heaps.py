@@ -146,7 +146,7 @@ def check_heap_size(n: int, limit: int) -> None:
         raise ValueError(f"heap size {n} is larger than the bin holds (max {limit})")
 
 
-def _random_quaternion(rng: np.random.Generator) -> np.ndarray:
+def random_quaternion(rng: np.random.Generator) -> np.ndarray:
     """Uniformly random unit quaternion (x, y, z, w)."""
     q = rng.normal(size=4)
     return q / np.linalg.norm(q)
@@ -177,7 +177,7 @@ def _drop(
     margin = min(radius + 0.005, 0.5 * min(xmax - xmin, ymax - ymin) - 1e-3)
     xy = center_xy + rng.normal(0.0, cfg.offset_sigma, size=2)
     xy = np.clip(xy, [xmin + margin, ymin + margin], [xmax - margin, ymax - margin])
-    quat = _random_quaternion(rng)
+    quat = random_quaternion(rng)
     if not new:
         world.remove_object(object_id)
     low = _heap_top(world) + radius + cfg.drop_clearance

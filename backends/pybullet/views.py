@@ -12,19 +12,15 @@ from __future__ import annotations
 import numpy as np
 
 from backends.pybullet.camera import Camera
+from backends.pybullet.heaps import random_quaternion
 from backends.pybullet.objects import ObjectModel
 from backends.pybullet.sensor import SensorNoise
 from backends.pybullet.world import World
+from primitives.geometry import quat_to_matrix
 from primitives.types import BinGeometry, TargetView
 
 CROP_MARGIN = 4
 """Pixels of background kept around the object in a view."""
-
-
-def random_quaternion(rng: np.random.Generator) -> np.ndarray:
-    """A uniformly random rotation as a unit quaternion (x, y, z, w)."""
-    q = rng.standard_normal(4)
-    return q / np.linalg.norm(q)
 
 
 def render_target_views(
@@ -38,30 +34,29 @@ def render_target_views(
 ) -> tuple[TargetView, ...]:
     """``k`` views of ``model`` alone in the bin (see the module docstring).
 
-    ``world``: an empty world of ``bin`` to render in (made and closed here if None).
+    ``world``: an empty world of ``bin`` to render in (made and closed here if None; a
+    caller's world is left empty again). Each view places the object, renders and removes
+    it: the bin is built once.
     """
     own = world is None
     w = world if world is not None else World(bin)
     views = []
+    if w.bodies:
+        w.clear()
     try:
         verts = np.asarray(model.mesh.vertices)
         for _ in range(k):
             q = random_quaternion(rng)
-            x, y, zq, s = q
-            R = np.array(
-                [
-                    [1 - 2 * (y * y + zq * zq), 2 * (x * y - zq * s), 2 * (x * zq + y * s)],
-                    [2 * (x * y + zq * s), 1 - 2 * (x * x + zq * zq), 2 * (y * zq - x * s)],
-                    [2 * (x * zq - y * s), 2 * (y * zq + x * s), 1 - 2 * (x * x + y * y)],
-                ]
-            )
+            R = quat_to_matrix(q)
             lowest = float((verts @ R.T)[:, 2].min())
             off = rng.uniform(-0.05, 0.05, size=2)
             pos = (bin.center[0] + off[0], bin.center[1] + off[1], bin.floor_z - lowest + 1e-4)
-            w.clear()
             w.add_object(0, model, pos, q)
-            rgb, depth, seg = w.render(camera)
-            mask = seg == w.bodies[0]
+            try:
+                rgb, depth, seg = w.render(camera)
+                mask = seg == w.bodies[0]
+            finally:
+                w.remove_object(0)
             if noise is not None:
                 rgb, _ = noise.apply(rgb, depth, camera.K, rng)
             views.append(crop_view(rgb, mask))

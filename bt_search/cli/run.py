@@ -124,19 +124,9 @@ def run_one(
             episode = py_trees.blackboard.Blackboard.get("/episode")
             obs = py_trees.blackboard.Blackboard.get("/observation")
             if "obs" not in first:
-                first["obs"] = obs
-                first["seen"] = (
-                    py_trees.blackboard.Blackboard.get("/masks"),
-                    py_trees.blackboard.Blackboard.get("/target_id"),
-                )
+                first["obs"], first["seen"] = obs, _tree_view()
             if out is not None and len(episode.steps) > len(frames):
-                seen = {
-                    "seen": (
-                        py_trees.blackboard.Blackboard.get("/masks"),
-                        py_trees.blackboard.Blackboard.get("/target_id"),
-                    )
-                }
-                frames.append((obs, episode.steps[-1], chosen["by"], seen))
+                frames.append((obs, episode.steps[-1], chosen["by"], _tree_view()))
             if capture_tree:
                 text = ascii_tree(bt.root, show_status=True)
                 if status == py_trees.common.Status.SUCCESS and texts["previous"]:
@@ -171,7 +161,7 @@ def run_one(
                     caption="before: target outlined"
                     if before.ground_truth is not None
                     else "before: the tree's segmentation, the recognised target outlined",
-                    **_seen(before, first),
+                    **_seen(before, first.get("seen")),
                 ),
             )
             images = []
@@ -199,12 +189,20 @@ def run_one(
         backend.close()
 
 
-def _seen(obs, frame: dict) -> dict:
+def _tree_view() -> tuple:
+    """(masks, target_id): what the tree segmented and recognised at this tick."""
+    import py_trees
+
+    get = py_trees.blackboard.Blackboard.get
+    return get("/masks"), get("/target_id")
+
+
+def _seen(obs, view: tuple | None) -> dict:
     """draw_observation's ``masks`` and ``target_id`` for an observation without ground
-    truth: what the tree segmented and recognised (``frame["seen"]``)."""
-    if obs.ground_truth is not None or "seen" not in frame:
+    truth: the tree's ``view`` (:func:`_tree_view`)."""
+    if obs.ground_truth is not None or view is None:
         return {}
-    masks, target = frame["seen"]
+    masks, target = view
     return {"masks": masks or (), "target_id": target}
 
 

@@ -82,12 +82,10 @@ class Perception:
             )
         else:
             labels = self.labels(obs, method)
-            masks = tuple(
-                ObjectMask.from_mask(i, labels == k)
-                for i, k in enumerate(k for k in np.unique(labels) if k > 0)
-            )
-            masks = tuple(m for m in masks if m.area >= min_area)
-            masks = tuple(ObjectMask.from_mask(i, m.mask) for i, m in enumerate(masks))
+            area = np.bincount(labels.ravel())
+            kept = [k for k in range(1, len(area)) if area[k] >= min_area]
+            # ids 0..K-1 in label order: the segments large enough to count
+            masks = tuple(ObjectMask.from_mask(i, labels == k) for i, k in enumerate(kept))
         self._masks[key] = masks
         return masks
 

@@ -162,12 +162,12 @@ def decode(
     fg = (fg_prob > fg_threshold) & allowed
     seeds = (centre > seed_threshold) & fg & (edge < 0.5)
     n, comp, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
-    markers = np.zeros(fg.shape, dtype=np.int32)
-    k = 0
-    for i in range(1, n):
-        if stats[i, cv2.CC_STAT_AREA] >= min_seed:
-            k += 1
-            markers[comp == i] = k
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_seed)
+    big = big[big != 0]
+    lut = np.zeros(n, dtype=np.int32)  # component -> marker, the seeds large enough
+    lut[big] = np.arange(1, len(big) + 1, dtype=np.int32)
+    markers = lut[comp]
+    k = len(big)
     # a foreground region with no core is an object of its own
     n_fg, fg_comp = cv2.connectedComponents(fg.astype(np.uint8), connectivity=4)
     seeded = np.unique(fg_comp[markers > 0])
