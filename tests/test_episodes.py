@@ -109,3 +109,63 @@ def test_same_seed_same_json_apart_from_timing(tmp_path):
     assert [s["object"] for s in a["steps"]] == [2, 0, 1, 4, 3]
     for step in a["steps"]:
         assert {"primitive", "object", "quality", "v_t", "reward", "outcome"} <= set(step)
+
+
+LANG_TREES = ROOT / "tests" / "trees"
+
+
+def test_a_user_leafs_own_key_does_not_reach_the_next_episode(backend, planner):
+    # lang_keep_note writes its own key 'lang_note' on its first tick (RUNNING) and fails
+    # on the tick that finds it: two ticks in an episode that starts with an empty
+    # blackboard. A note left over from the episode before would end the next at tick 1.
+    tree = load_tree(LANG_TREES / "lang_note.yaml")
+    assert tree.imports == ["lang_note_leaves"]
+    heap = backend.generate_heap(3, seed=1)
+    for seed in (1, 2):
+        r = run_episode(tree, backend, heap, seed=seed, planner=planner)
+        assert (r.failure_mode, r.ticks) == ("note_found", 2), r.failure_message
+        assert r.failure_message == "lang_keep_note: found 'written in this episode'"
+
+
+class _RobotLikeBackend:
+    """The real pybullet backend with two timers more, as a robot backend has: ``motion``
+    (each finished action counts 1000 s of arm motion) and one named ``planning`` like
+    the loop's own timer."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.motion = 0.0
+        self.polls = 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    @property
+    def timers(self) -> dict[str, float]:
+        return {**self.inner.timers, "motion": self.motion, "planning": 5.0 * self.polls}
+
+    def poll(self):
+        result = self.inner.poll()
+        if result is not None:
+            self.polls += 1
+            self.motion += 1000.0
+        return result
+
+
+def test_timing_reports_every_backend_timer_and_takes_them_out_of_the_tree(backend, planner):
+    tree = load_tree(TREES / "largest_first.yaml")
+    heap = backend.generate_heap(5, seed=2)
+    plain = run_episode(tree, backend, heap, seed=2, planner=planner)
+    # the pybullet backend's keys, in the order records have always had
+    keys = ["total", "reset", "physics", "rendering", "planning", "perception", "tree"]
+    assert list(plain.timing) == keys
+    assert plain.timing["tree"] > 0.0
+    robot = _RobotLikeBackend(backend)
+    r = run_episode(tree, robot, heap, seed=2, planner=planner)
+    assert r.n_actions == robot.polls == 3
+    assert list(r.timing) == [*keys[:4], "motion", "backend_planning", *keys[4:]]
+    assert r.timing["motion"] == 3000.0 and r.timing["backend_planning"] == 15.0
+    assert r.timing["planning"] < 15.0  # the loop's own planning timer is its own
+    # 3015 s of backend time are not the tree's: what is left of the ticks is none
+    assert r.timing["tree"] == 0.0
+    assert r.to_json()["timing"]["motion"] == 3000.0

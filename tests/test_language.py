@@ -570,7 +570,12 @@ def test_missing_tree_file(tmp_path: Path) -> None:
             (2, 29),
             "'name' must be a non-empty string",
         ),
-        ("name: x\nroot: {dummy_writer: {value: 1e3}}\n", (2, 30), "YAML reads it as a string"),
+        (
+            "name: x\nroot: {dummy_writer: {value: 1e3}}\n",
+            (2, 30),
+            "must be an integer, got string '1e3'; YAML 1.1 reads 1e3 as a string, not a "
+            "number: write 1000",
+        ),
         ("name: x\nroot: {dummy_status: {status: $ x}}\n", (2, 31), "is not a param reference"),
         ("name: x\nparams: {a: $b}\nroot: dummy_status\n", (2, 13), "cannot refer to a param"),
         ("name: x\nparams: [a]\nroot: dummy_status\n", (2, 9), "'params' must be a mapping"),

@@ -78,6 +78,8 @@ def test_push_streak_below(episode_state):
     assert default.feedback_message == "3 pushes in a row (limit)"
     episode_state.push_streak = 2
     assert tick(default) == S.SUCCESS and default.feedback_message == "2 pushes in a row"
+    episode_state.push_streak = 1
+    assert tick(default) == S.SUCCESS and default.feedback_message == "1 push in a row"
 
 
 @pytest.mark.parametrize(
@@ -141,6 +143,10 @@ def test_plan_grasp_thresholds_and_execute(backend, planner, episode_state):
     assert tick(strict) == S.FAILURE
     msg = "no grasp reaches its threshold on 5 objects (best 1.00 on object 4)"
     assert strict.feedback_message == msg
+    only_target = make("plan_grasp", backend, planner, threshold=1.01, objects="target")
+    assert tick(only_target) == S.FAILURE
+    msg = "no grasp reaches its threshold on 1 object (best 1.00 on object 4)"
+    assert only_target.feedback_message == msg
     assert BB.get("/action") is None
     loose = make("plan_grasp", backend, planner, threshold=0.15, target_threshold=0.15)
     assert tick(loose) == S.SUCCESS
@@ -329,3 +335,23 @@ def test_execute_stopped_mid_action_cancels_it(planner, episode_state):
     assert backend.cancelled == 1
     execute.stop(S.INVALID)  # nothing running any more: nothing to cancel
     assert backend.cancelled == 1
+
+
+def test_counts_in_messages_agree_with_their_number(backend, planner, episode_state):
+    backend.reset(backend.generate_heap(1, seed=0))
+    look = make("observe", backend)
+    assert tick(look) == S.SUCCESS and look.feedback_message == "step 0: 1 object in the bin"
+    seg = make("segment", backend)
+    assert tick(seg) == S.SUCCESS and seg.feedback_message == "1 visible object"
+    assert tick(make("rank_objects", backend)) == S.SUCCESS
+    # a grasp planner that finds no collision-free grasp: it may use no policy at all
+    none = make("plan_grasp", backend, planner, policies=[])
+    assert tick(none) == S.FAILURE
+    assert none.feedback_message == "no collision-free grasp on 1 object"
+    backend.reset(backend.generate_heap(3, seed=0))
+    assert tick(look) == S.SUCCESS and look.feedback_message == "step 0: 3 objects in the bin"
+    tick(seg)
+    assert tick(make("rank_objects", backend)) == S.SUCCESS
+    n = len(BB.get("/priority"))
+    assert tick(none) == S.FAILURE
+    assert none.feedback_message == f"no collision-free grasp on any of {n} objects"

@@ -10,11 +10,15 @@ offending YAML value (:class:`ArgWhere`, :class:`Origin`). :func:`type_label` an
 from __future__ import annotations
 
 import copy
+import math
+import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+import yaml
 
 from bt_search.errors import Location, TreeError, did_you_mean
 
@@ -326,14 +330,42 @@ def _fail(origin: Origin, message: str) -> TreeError:
     return TreeError.at(origin.loc, message)
 
 
+def _yaml_number(x: float) -> str:
+    """``x`` written so that YAML 1.1 reads it as a number: ``0.001``, ``1.0e-10``."""
+    text = repr(x)
+    if "e" not in text:
+        return text
+    mantissa, exponent = text.split("e")
+    if "." not in mantissa:
+        mantissa += ".0"
+    if exponent[0] not in "+-":
+        exponent = "+" + exponent
+    return f"{mantissa}e{exponent}"
+
+
+_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _number_hint(value: object, expected: str) -> str:
-    """A hint for strings such as ``1e-3`` that YAML 1.1 does not read as numbers."""
-    if isinstance(value, str) and ("number" in expected or "integer" in expected):
-        try:
-            float(value)
-        except ValueError:
-            return ""
-        return "; YAML reads it as a string: write a number such as 1.0e-3 without quotes"
+    """Why a string that looks like a number is a string, where a number was expected.
+
+    Either it was quoted (``"3"``: YAML reads any quoted value as a string; the same text
+    unquoted is a number) or it is one of the exponent forms YAML 1.1 does not read as a
+    number (``1e-3``, ``1.0e3``: it needs a dot and a signed exponent)."""
+    if not isinstance(value, str) or not ("number" in expected or "integer" in expected):
+        return ""
+    text = value.strip()
+    try:
+        unquoted = yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        unquoted = None
+    if isinstance(unquoted, int | float) and not isinstance(unquoted, bool):
+        return f"; quoted, it is a string: write {text} without quotes"
+    if _EXPONENT.fullmatch(text):
+        x = float(text)
+        if math.isfinite(x):
+            written = str(int(x)) if "integer" in expected and x.is_integer() else _yaml_number(x)
+            return f"; YAML 1.1 reads {text} as a string, not a number: write {written}"
     return ""
 
 

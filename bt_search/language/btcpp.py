@@ -22,6 +22,7 @@ mappings as YAML flow text (``[suction, parallel_jaw]``).
 
 from __future__ import annotations
 
+import re
 import xml.parsers.expat
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ from bt_search.language.args import ArgWhere, type_label, validate_arg_values
 from bt_search.language.leaf import Leaf, validate_args
 from bt_search.language.loaded import LoadedTree
 from bt_search.language.nodes import NODE_TYPES, NodeSpec, spec_of
-from bt_search.language.registry import load_leaf_modules, registry
+from bt_search.language.registry import load_leaf_modules, registry, unknown_node_message
 
 __all__ = [
     "XML_NODES",
@@ -101,6 +102,71 @@ XML_NODES: tuple[XmlNode, ...] = (
     ),
 )
 _PARALLEL_COUNTS = {"all": ("-1", "1"), "one": ("1", "1")}
+
+_SCRIPTS = "BT.CPP's scripting language, which py_trees does not have"
+_CONSTANT_ARGS = (
+    "leaves here take constant arguments and exchange data through their documented blackboard keys"
+)
+_BLACKBOARD = f"it works on BT.CPP blackboard ports, and {_CONSTANT_ARGS}"
+UNSUPPORTED_NODES: dict[str, str] = {
+    "SequenceWithMemory": (
+        "it keeps its place after a FAILURE too, and py_trees' sequence with memory "
+        "starts again from the first child; that sequence is <Sequence>"
+    ),
+    "AsyncSequence": (
+        "it returns RUNNING after each child that succeeds, and py_trees has no such "
+        "sequence; write <Sequence> (which ticks on within the tick)"
+    ),
+    "AsyncFallback": (
+        "it returns RUNNING after each child that fails, and py_trees has no such "
+        "selector; write <Fallback> (which ticks on within the tick)"
+    ),
+    "ParallelAll": (
+        "it ticks every child to the end and counts failures (max_failures), and "
+        "py_trees' parallel fails at the first failure; that one is <Parallel "
+        'failure_count="1">'
+    ),
+    "IfThenElse": "py_trees has no such composite",
+    "WhileDoElse": "py_trees has no such composite",
+    **{f"Switch{n}": f"it switches on a blackboard variable; {_BLACKBOARD}" for n in range(2, 7)},
+    "KeepRunningUntilFailure": (
+        "write <SuccessIsRunning>, this exporter's custom decorator for success_is_running, "
+        "which does the same (SUCCESS becomes RUNNING)"
+    ),
+    "Delay": "the language has no delay decorator",
+    "RunOnce": "the language has no run-once decorator",
+    "Precondition": f"it evaluates {_SCRIPTS}",
+    "Script": f"it runs {_SCRIPTS}",
+    "ScriptCondition": f"it evaluates {_SCRIPTS}",
+    "SetBlackboard": _BLACKBOARD,
+    "UnsetBlackboard": _BLACKBOARD,
+    "SkipUnlessUpdated": _BLACKBOARD,
+    "WaitValueUpdate": _BLACKBOARD,
+    "WasEntryUpdated": _BLACKBOARD,
+    **{
+        f"Loop{t}": f"it loops over a blackboard queue; {_BLACKBOARD}"
+        for t in ("Int", "Bool", "Double", "String")
+    },
+    "AlwaysSuccess": "the language has no constant leaves (ForceSuccess over a leaf is one)",
+    "AlwaysFailure": "the language has no constant leaves (ForceFailure over a leaf is one)",
+    "Sleep": "the language has no sleep leaf",
+}
+"""BehaviorTree.CPP v4 built-in nodes that the reader refuses, each with the reason."""
+
+SCRIPT_ATTRIBUTES = (
+    "_skipIf",
+    "_successIf",
+    "_failureIf",
+    "_while",
+    "_onSuccess",
+    "_onFailure",
+    "_onHalted",
+    "_post",
+)
+"""BT.CPP v4's pre- and post-conditions: scripts, which the reader refuses rather than
+ignores (other attributes that start with ``_``, such as ``_uid``, are ignored)."""
+
+_REMAPPING = re.compile(r"\{[^{}:,\s]*\}")
 _BY_TAG: dict[str, list[XmlNode]] = {}
 for _x in XML_NODES:
     _BY_TAG.setdefault(_x.tag, []).append(_x)
@@ -109,8 +175,6 @@ for _x in XML_NODES:
 def _xml_node_for(spec: NodeSpec, settings: dict[str, object]) -> XmlNode:
     for x in XML_NODES:
         if x.type == spec.type and all(settings.get(k, False) == v for k, v in x.settings):
-            if not x.settings and settings.get("memory"):
-                continue
             return x
     raise AssertionError(f"no BT.CPP element for {spec.type} {settings}")  # pragma: no cover
 
@@ -346,9 +410,10 @@ def _parse(text: bytes, file: str) -> tuple[_XmlEl, str]:
 
 
 class _XmlBuilder:
-    def __init__(self, file: str, trees: dict[str, _XmlEl]) -> None:
+    def __init__(self, file: str, trees: dict[str, _XmlEl], folder: Path | None = None) -> None:
         self.file = file
         self.trees = trees
+        self.folder = folder  # where an unknown leaf's module is looked for
 
     def tree_root(self, bt: _XmlEl) -> _XmlEl:
         if len(bt.children) != 1:
@@ -367,22 +432,43 @@ class _XmlBuilder:
             tag = el.tag
         if tag == "SubTree":
             return self._subtree(el, chain)
+        leaves = registry()
         if tag in _BY_TAG:
             b = self._control(el, chain)
             spec_type = b.bt_type  # type: ignore[attr-defined]
-        else:
-            leaves = registry()
-            if tag not in leaves:
-                choices = [*_BY_TAG, "SubTree", *leaves]
-                raise TreeError.at(el.loc, f"unknown node type '{tag}'{did_you_mean(tag, choices)}")
+        elif tag in leaves:
             b = self.leaf(leaves[tag], el)
             spec_type = tag
+        elif tag in UNSUPPORTED_NODES:
+            raise TreeError.at(
+                el.loc, f"<{tag}> (BehaviorTree.CPP) is not supported: {UNSUPPORTED_NODES[tag]}"
+            )
+        else:
+            message = unknown_node_message(
+                tag,
+                [*_BY_TAG, "SubTree", *leaves],
+                self.folder,
+                f"the {IMPORTS_ATTR} attribute of <root>",
+            )
+            raise TreeError.at(el.loc, message)
         b.bt_type = spec_type  # type: ignore[attr-defined]
         b.bt_source = el.loc  # type: ignore[attr-defined]
         return b
 
     def _attrs(self, el: _XmlEl, known: list[str]) -> dict[str, str]:
-        for key in el.attrs:
+        for key, value in el.attrs.items():
+            if key in SCRIPT_ATTRIBUTES:
+                raise TreeError.at(
+                    el.loc,
+                    f"'{key}' of <{el.tag}> is a BT.CPP pre- or post-condition, which is not "
+                    f"supported: it is {_SCRIPTS}",
+                )
+            if key != "name" and _REMAPPING.fullmatch(value.strip()):
+                raise TreeError.at(
+                    el.loc,
+                    f"'{key}' of <{el.tag}> is {value!r}, a blackboard remapping, which is not "
+                    f"supported: {_CONSTANT_ARGS}; write the value itself",
+                )
             if key not in known and not key.startswith("_"):
                 hint = did_you_mean(key, known) or (
                     " (attributes: " + ", ".join(known) + ")" if known else ""
@@ -408,8 +494,6 @@ class _XmlBuilder:
         for key, value in x.settings:
             if key != "policy":
                 values[key] = value
-        if spec.type in ("sequence", "selector") and not x.settings:
-            values["memory"] = False
         for attr, ours, _, from_text in x.ports:
             if attr not in attrs:
                 raise TreeError.at(el.loc, f"{owner} is missing '{attr}'")
@@ -465,6 +549,15 @@ class _XmlBuilder:
         )
 
     def _subtree(self, el: _XmlEl, chain: tuple[str, ...]) -> Behaviour:
+        for key in el.attrs:
+            if key not in ("ID", "name") and not key.startswith("_"):
+                if did_you_mean(key, ["ID", "name"]):
+                    break  # a typo: _attrs says so
+                raise TreeError.at(
+                    el.loc,
+                    f"'{key}' of <SubTree>: port remapping is not supported (a subtree's "
+                    "params are resolved when the tree is written, and leaves read no ports)",
+                )
         attrs = self._attrs(el, ["ID", "name"])
         tree_id = attrs.get("ID")
         if not tree_id:
@@ -492,6 +585,9 @@ class _XmlBuilder:
             return cls(name=name or None, **raw)
         except TreeError as exc:
             raise TreeError.at(el.loc, exc.message) from None
+        except Exception as exc:  # a user leaf's own __init__: one line, as from YAML
+            message = f"leaf '{cls.leaf_name}' could not be built: {type(exc).__name__}: {exc}"
+            raise TreeError.at(el.loc, message) from exc
 
 
 def load_btcpp_xml(path: str | Path, overrides: dict[str, object] | None = None) -> LoadedTree:
@@ -544,7 +640,7 @@ def load_btcpp_xml(path: str | Path, overrides: dict[str, object] | None = None)
     imports = top.attrs.get(IMPORTS_ATTR, "").split()
     if imports:
         load_leaf_modules(imports, [top.loc] * len(imports), search_dir=path.parent)
-    builder = _XmlBuilder(file, trees)
+    builder = _XmlBuilder(file, trees, path.parent)
     root = builder.build(builder.tree_root(trees[main]), (main,))
     return LoadedTree(
         name=main, description=description, params={}, root=root, path=path, imports=imports
@@ -599,7 +695,6 @@ def _adapter(tag: str, target: object) -> type:
             b.bt_type = tag  # type: ignore[attr-defined]
         else:
             b = builder.control(el, [child] if child is not None else list(children or []))
-        b.bt_source = _PARSED  # type: ignore[attr-defined]
         b.setup_ports = _no_ports  # type: ignore[attr-defined]
         return b
 

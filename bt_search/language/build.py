@@ -11,6 +11,7 @@ the other file.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import py_trees
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
@@ -20,7 +21,7 @@ from bt_search.language.args import ArgWhere, show_value, validate_arg_values
 from bt_search.language.leaf import Leaf, validate_args
 from bt_search.language.nodes import NODE_TYPES, NodeSpec
 from bt_search.language.params import Params
-from bt_search.language.registry import registry
+from bt_search.language.registry import registry, unknown_node_message
 from bt_search.language.yaml_reader import YamlReader, is_null
 
 __all__ = ["NodeBuilder"]
@@ -30,17 +31,20 @@ Behaviour = py_trees.behaviour.Behaviour
 
 class NodeBuilder:
     """Builds the nodes of one file: ``reader`` reads its YAML, ``params`` resolve ``$p``,
-    ``include(key_node, value_node)`` builds a ``subtree`` node."""
+    ``include(key_node, value_node)`` builds a ``subtree`` node; ``folder`` is the
+    file's folder (where an unknown leaf's module is looked for, to name it)."""
 
     def __init__(
         self,
         reader: YamlReader,
         params: Params,
         include: Callable[[Node, Node | None], Behaviour],
+        folder: Path | None = None,
     ) -> None:
         self.r = reader
         self.params = params
         self.include = include
+        self.folder = folder
 
     def build(self, node: Node) -> Behaviour:
         """Build the py_trees behaviour for one YAML node."""
@@ -119,9 +123,8 @@ class NodeBuilder:
             leaves = registry()
             if type_name not in leaves:
                 choices = [*NODE_TYPES, *leaves]
-                raise self.r.error(
-                    key_node, f"unknown node type '{type_name}'{did_you_mean(type_name, choices)}"
-                )
+                message = unknown_node_message(type_name, choices, self.folder)
+                raise self.r.error(key_node, message)
             behaviour = self._leaf(leaves[type_name], key_node, value_node)
         elif spec.kind == "composite":
             behaviour = self._composite(spec, key_node, value_node)

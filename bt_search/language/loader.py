@@ -15,6 +15,7 @@ e.g. ``"sequence"`` or ``"rank_objects"``) and ``bt_source`` (the
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import py_trees
@@ -26,7 +27,7 @@ from bt_search.language.args import show_value, validate_arg_values
 from bt_search.language.build import NodeBuilder
 from bt_search.language.loaded import LoadedTree
 from bt_search.language.nodes import SUBTREE
-from bt_search.language.params import Override, Params, cli_overrides
+from bt_search.language.params import CliOverrides, Override, Params
 from bt_search.language.registry import load_leaf_modules
 from bt_search.language.yaml_reader import YamlReader, is_null, yaml_error
 
@@ -36,9 +37,12 @@ TOP_LEVEL_KEYS = ("name", "description", "params", "imports", "root")
 
 
 def load_tree(path: str | Path, overrides: dict[str, object] | None = None) -> LoadedTree:
-    """Load a tree file; ``overrides`` (from ``--set``) replace its params' defaults.
+    """Load a tree file; ``overrides`` (from ``--set``) replace its params' defaults
+    (``sub.k``: param ``k`` of the subtrees addressed as ``sub``).
 
-    A ``.xml`` file is read as BehaviorTree.CPP v4 XML (:mod:`~bt_search.language.btcpp`).
+    The tree's ``params`` are the file's own, effective, and each ``sub.k`` of
+    ``overrides`` as given. A ``.xml`` file is read as BehaviorTree.CPP v4 XML
+    (:mod:`~bt_search.language.btcpp`).
     Raises :class:`TreeError` (and nothing else) for any mistake in the file.
     """
     path = Path(path)
@@ -46,8 +50,8 @@ def load_tree(path: str | Path, overrides: dict[str, object] | None = None) -> L
         from bt_search.language.btcpp import load_btcpp_xml  # it imports this module
 
         return load_btcpp_xml(path, overrides)
-    cli = cli_overrides(overrides)
-    return _TreeFile.load(path, str(path), cli, chain=())
+    tree = _TreeFile.load(path, str(path), {}, chain=(), cli_for=_top_level(overrides))
+    return _with_subtree_overrides(tree, overrides)
 
 
 def load_tree_text(
@@ -59,9 +63,21 @@ def load_tree_text(
     """Load a tree from YAML text; ``file`` names it in errors, subtrees are relative to
     ``base_dir`` (default: the working directory)."""
     base = Path(base_dir) if base_dir is not None else Path.cwd()
-    return _TreeFile.from_text(
-        text, base / "__string__.yaml", file, cli_overrides(overrides), chain=()
+    tree = _TreeFile.from_text(
+        text, base / "__string__.yaml", file, {}, chain=(), cli_for=_top_level(overrides)
     )
+    return _with_subtree_overrides(tree, overrides)
+
+
+def _top_level(overrides: dict[str, object] | None) -> Callable[[str], CliOverrides]:
+    return lambda _name: CliOverrides(overrides)
+
+
+def _with_subtree_overrides(tree: LoadedTree, overrides: dict[str, object] | None) -> LoadedTree:
+    """``tree`` with each ``--set sub.k`` of ``overrides`` in its params (records say
+    which params ran: a subtree's set from the command line too)."""
+    tree.params.update({k: v for k, v in (overrides or {}).items() if "." in k})
+    return tree
 
 
 def validate_file(path: str | Path) -> None:
@@ -81,7 +97,8 @@ class _TreeFile:
         self.imports: list[str] = []
         self.reader = YamlReader(display)
         self.params = Params(self.reader)
-        self.builder = NodeBuilder(self.reader, self.params, self._subtree)
+        self.builder = NodeBuilder(self.reader, self.params, self._subtree, path.parent)
+        self.cli = CliOverrides(None)
 
     # -- entry points -------------------------------------------------------------------
 
@@ -92,8 +109,11 @@ class _TreeFile:
         display: str,
         overrides: dict[str, Override],
         chain: tuple[tuple[Path, str], ...],
+        cli_for: Callable[[str], CliOverrides],
         include_loc: Location | None = None,
     ) -> LoadedTree:
+        """Load the file at ``path``; ``overrides`` set its params from the including
+        file, ``cli_for(tree_name)`` gives the ``--set`` values that reach it."""
         try:
             raw = path.read_bytes()
         except OSError as exc:
@@ -107,7 +127,7 @@ class _TreeFile:
             text = raw.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
             raise TreeError(f"not a UTF-8 text file ({exc.reason})", display) from None
-        return cls.from_text(text, path, display, overrides, chain)
+        return cls.from_text(text, path, display, overrides, chain, cli_for)
 
     @classmethod
     def from_text(
@@ -117,16 +137,22 @@ class _TreeFile:
         display: str,
         overrides: dict[str, Override],
         chain: tuple[tuple[Path, str], ...],
+        cli_for: Callable[[str], CliOverrides],
     ) -> LoadedTree:
         me = cls(path, display, (*chain, (path.resolve(), display)))
         try:
-            return me._load_text(text, overrides)
+            return me._load_text(text, overrides, cli_for)
         except RecursionError:
             raise TreeError("the tree is nested too deeply", display) from None
 
     # -- top level ----------------------------------------------------------------------
 
-    def _load_text(self, text: str, overrides: dict[str, Override]) -> LoadedTree:
+    def _load_text(
+        self,
+        text: str,
+        overrides: dict[str, Override],
+        cli_for: Callable[[str], CliOverrides],
+    ) -> LoadedTree:
         r = self.reader
         try:
             top = yaml.compose(text, Loader=yaml.SafeLoader)
@@ -170,9 +196,10 @@ class _TreeFile:
                 raise r.error(node, "'description' must be a string")
             description = value
 
+        self.cli = cli_for(name)
         if "params" in entries:
             self.params.read(entries["params"][1])
-        self.params.apply(overrides)
+        self.params.apply({**overrides, **self.cli.own})  # the command line wins
 
         if "imports" in entries:
             self._read_imports(entries["imports"][1])
@@ -183,6 +210,7 @@ class _TreeFile:
         if is_null(root_node):
             raise r.error(key_node, "'root' is empty: it needs a node")
         root = self.builder.build(root_node)
+        self.cli.check_all_used()
         return LoadedTree(
             name=name,
             description=description,
@@ -255,7 +283,11 @@ class _TreeFile:
         if not target.is_file():
             looked = f" (looked for {display})" if display != file_value else ""
             raise r.error(file_node, f"subtree file '{file_value}' not found{looked}")
-        sub = _TreeFile.load(target, display, overrides, self.chain, r.loc(file_node))
+
+        def cli_for(tree_name: str) -> CliOverrides:
+            return self.cli.for_subtree(display_name if display_name is not None else tree_name)
+
+        sub = _TreeFile.load(target, display, overrides, self.chain, cli_for, r.loc(file_node))
         self.imports.extend(i for i in sub.imports if i not in self.imports)
         root = sub.root
         if display_name is not None:

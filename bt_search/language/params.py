@@ -2,6 +2,9 @@
 
 A tree file's ``params:`` give defaults; ``--set K=V`` on the command line
 (:func:`parse_overrides`) or a subtree's ``params:`` override them (:class:`Override`).
+``--set SUB.K=V`` reaches param ``K`` of the subtrees addressed as ``SUB``
+(:class:`CliOverrides`; the address is the subtree node's ``name:``, else the included
+tree's ``name``; ``A.B.K`` goes one include deeper).
 Anywhere a value is written, ``$p`` as the whole value is param ``p`` (its type kept) and
 ``$$`` starts a literal ``$``. :class:`Params` resolves them and remembers, for error
 messages, which param a value came from and how that param was set.
@@ -18,7 +21,7 @@ from bt_search.errors import Location, TreeError, did_you_mean
 from bt_search.language.args import ArgWhere, Origin
 from bt_search.language.yaml_reader import YamlReader, is_null
 
-__all__ = ["Override", "Param", "Params", "cli_overrides", "parse_overrides"]
+__all__ = ["CliOverrides", "Override", "Param", "Params", "parse_overrides"]
 
 
 @dataclass
@@ -36,13 +39,15 @@ class Override:
     value: object
     key_loc: Location | None  # where the param's name was written (None: command line)
     origin: str
+    cli_key: str = ""  # the name as --set wrote it (part.expect), for messages
 
 
 def parse_overrides(items: list[str]) -> dict[str, object]:
     """``["t_high=0.5", ...]`` (``--set``) as a dict; values are read as YAML (0.5 a float).
 
     A value may be a scalar or a flow list (``policies=[suction]``); it is taken literally
-    (no ``$p`` substitution). Malformed items are a TreeError at ``<command line>``.
+    (no ``$p`` substitution). A key ``SUB.K`` (``A.B.K``...) is param ``K`` of a subtree
+    (:class:`CliOverrides`). Malformed items are a TreeError at ``<command line>``.
     """
     out: dict[str, object] = {}
     for item in items:
@@ -50,8 +55,14 @@ def parse_overrides(items: list[str]) -> dict[str, object]:
         key = key.strip()
         if not sep or not key:
             raise TreeError(f"--set expects KEY=VALUE, got {item!r}")
-        if not key.isidentifier():
-            raise TreeError(f"--set {item!r}: {key!r} is not a param name")
+        *path, name = (part.strip() for part in key.split("."))
+        if not name.isidentifier():
+            raise TreeError(f"--set {item!r}: {name!r} is not a param name")
+        if not all(path):
+            raise TreeError(
+                f"--set {item!r}: {key!r} has an empty subtree name (write SUBTREE.PARAM)"
+            )
+        key = ".".join([*path, name])
         try:
             value = yaml.safe_load(text) if text.strip() else None
         except yaml.YAMLError as exc:
@@ -73,12 +84,54 @@ def _is_plain(value: object) -> bool:
     return False
 
 
-def cli_overrides(overrides: dict[str, object] | None) -> dict[str, Override]:
-    """Overrides given to ``load_tree`` (from ``--set``) as :class:`Override` objects."""
-    return {
-        key: Override(value, None, "set on the command line")
-        for key, value in (overrides or {}).items()
-    }
+class CliOverrides:
+    """The ``--set`` values that reach one tree file: those of its own params
+    (:attr:`own`) and, by address, those for the subtrees it includes.
+
+    ``overrides`` maps each ``--set`` name *below this file* (``k``, ``sub.k``) to its
+    value; ``path`` is this file's address from the top (``()`` for the file named on the
+    command line), for messages. The loader asks :meth:`for_subtree` for each subtree it
+    includes and, once the file is built, :meth:`check_all_used`: an address that matched
+    no subtree is an error.
+    """
+
+    def __init__(self, overrides: dict[str, object] | None, path: tuple[str, ...] = ()) -> None:
+        self.path = path
+        self.own: dict[str, Override] = {}
+        self.below: dict[str, dict[str, object]] = {}
+        for key, value in (overrides or {}).items():
+            address, dot, rest = key.partition(".")
+            if dot:
+                self.below.setdefault(address, {})[rest] = value
+            else:
+                self.own[key] = Override(
+                    value, None, "set on the command line", ".".join([*path, key])
+                )
+        self.addresses: list[str] = []  # every subtree address seen in this file
+
+    def for_subtree(self, address: str) -> CliOverrides:
+        """The ``--set`` values for a subtree of this file addressed as ``address``."""
+        self.addresses.append(address)
+        return CliOverrides(self.below.get(address), (*self.path, address))
+
+    def check_all_used(self) -> None:
+        """TreeError (at the command line) for a ``--set SUB.K`` whose ``SUB`` is not an
+        address of a subtree of this file."""
+        for address, values in self.below.items():
+            if address in self.addresses:
+                continue
+            first = ".".join([*self.path, address, next(iter(values))])
+            where = f"subtree '{'.'.join(self.path)}'" if self.path else "the tree"
+            choices = dict.fromkeys(self.addresses)
+            hint = did_you_mean(address, choices) or (
+                " (subtrees: " + ", ".join(choices) + ")"
+                if choices
+                else " (it includes no subtree)"
+            )
+            raise TreeError(
+                f"--set {first}: {where} has no subtree '{address}'{hint}; a subtree is "
+                "addressed by its node's 'name:', else by the included tree's 'name'"
+            )
 
 
 class Params:
@@ -110,7 +163,13 @@ class Params:
         """Replace defaults by ``overrides``; an unknown param is an error where it was set."""
         for key, override in overrides.items():
             if key not in self.values:
-                if override.key_loc is None:
+                if override.key_loc is None and "." in override.cli_key:
+                    sub = override.cli_key.rpartition(".")[0]
+                    subject = (
+                        f"--set {override.cli_key}: subtree '{sub}' ({self.reader.file}) "
+                        f"has no param '{key}'"
+                    )
+                elif override.key_loc is None:
                     subject = f"unknown param '{key}'"
                 else:
                     subject = f"subtree '{self.reader.file}' has no param '{key}'"

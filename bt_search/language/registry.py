@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import os
+import re
 import sys
 import types
 from collections.abc import Sequence
@@ -26,6 +28,7 @@ __all__ = [
     "load_leaf_modules",
     "register",
     "registry",
+    "unknown_node_message",
 ]
 
 ENTRY_POINT_GROUP = "bt_search.leaves"
@@ -149,3 +152,95 @@ def load_leaf_modules(
             if added is not None and added in sys.path:
                 sys.path.remove(added)
     return modules
+
+
+# ---------------------------------------------------------------------------------------
+# An unknown node: a leaf of a module the tree does not import?
+
+_MAX_SOURCE_BYTES = 1_000_000
+
+
+def _module_files(folder: Path) -> list[tuple[Path, str]]:
+    """The Python files directly in ``folder`` and in the packages directly inside it,
+    with the module name each has when ``folder`` is on the Python path."""
+    found: list[tuple[Path, str]] = []
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError:
+        return found
+    for entry in entries:
+        if entry.name.startswith("."):
+            continue
+        if entry.suffix == ".py" and entry.is_file():
+            found.append((entry, entry.stem))
+        elif entry.is_dir() and (entry / "__init__.py").is_file():
+            for sub in sorted(entry.glob("*.py")):
+                name = entry.name if sub.stem == "__init__" else f"{entry.name}.{sub.stem}"
+                found.append((sub, name))
+    return found
+
+
+def find_leaf_source(name: str, search_dir: str | Path | None) -> tuple[Path, str, bool] | None:
+    """A Python file that defines leaf ``name`` (its text sets ``leaf_name`` to it) but has
+    not been imported: looked for beside the tree file (``search_dir``), in the folder
+    above it and in the working directory, each with the packages directly inside it.
+
+    Returns the file, its module name and whether ``imports:`` finds it as it is (the
+    file lies beside the tree, or its folder is on the Python path); None if none does.
+    The files are read as text, never imported.
+    """
+    pattern = re.compile(r"""leaf_name\s*=\s*["']""" + re.escape(name) + r"""["']""")
+    folders: list[Path] = []
+    if search_dir is not None:
+        folders += [Path(search_dir), Path(search_dir).parent]
+    folders.append(Path.cwd())
+    seen: set[Path] = set()
+    on_path = {Path(p or ".").resolve() for p in sys.path}
+    for i, folder in enumerate(folders):
+        resolved = folder.resolve()
+        if resolved in seen:
+            continue
+        seen.add(resolved)
+        for file, module in _module_files(folder):
+            try:
+                if file.stat().st_size > _MAX_SOURCE_BYTES:
+                    continue
+                text = file.read_text(errors="replace")
+            except OSError:
+                continue
+            if pattern.search(text):
+                beside = search_dir is not None and i == 0
+                return file, module, beside or resolved in on_path
+    return None
+
+
+def unknown_node_message(
+    name: str,
+    choices: Sequence[str],
+    search_dir: str | Path | None,
+    imports: str = "'imports:'",
+) -> str:
+    """The message for an unknown node type ``name``: where a file beside the tree (or
+    near it) defines it as a leaf, the module to import; else the closest of
+    ``choices`` and a reminder that a leaf of one's own needs its module imported.
+    ``imports`` names where a tree lists its modules (``'imports:'`` in YAML)."""
+    subject = f"unknown node type '{name}'"
+    found = find_leaf_source(name, search_dir)
+    if found is not None:
+        file, module, importable = found
+        shown = os.path.relpath(file)
+        if shown.startswith(".."):
+            shown = str(file.resolve())
+        if importable:
+            return (
+                f"{subject}: it is a leaf of module '{module}' ({shown}), which this tree "
+                f"does not import: add '{module}' to {imports}"
+            )
+        return (
+            f"{subject}: it is a leaf defined in {shown}, which this tree does not import: "
+            f"list its module in {imports} (a module beside the tree file or on the "
+            "Python path)"
+        )
+    return (
+        f"{subject}{did_you_mean(name, choices)}; a leaf of your own needs its module in {imports}"
+    )

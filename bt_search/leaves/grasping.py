@@ -6,6 +6,7 @@ import py_trees
 
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
+from bt_search.leaves.words import counted
 from bt_search.run.planning import GRASP_POLICIES, PLANNERS
 
 OBJECT_FILTERS = ("all", "target", "others")
@@ -118,10 +119,11 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         self.bb.action = None
         n = len(candidates)
         if best_seen is None:
-            self.feedback_message = f"no collision-free grasp on any of {n} objects"
+            on = counted(n, "object") if n == 1 else f"any of {n} objects"
+            self.feedback_message = f"no collision-free grasp on {on}"
         else:
             self.feedback_message = (
-                f"no grasp reaches its threshold on {n} objects "
+                f"no grasp reaches its threshold on {counted(n, 'object')} "
                 f"(best {best_seen[0]:.2f} on object {best_seen[1]})"
             )
         if skipped in candidates:

@@ -6,6 +6,7 @@ import py_trees
 
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
+from bt_search.leaves.words import counted
 from bt_search.run.perception import RECOGNIZE_METHODS, SEGMENT_METHODS
 from primitives.types import ObjectMask
 
@@ -30,8 +31,11 @@ class Observe(Leaf, leaf_name="observe"):
         self.bb.target_id = None
         self.bb.priority = ()
         self.bb.action = None
-        n = len(obs.ground_truth.objects) if obs.ground_truth is not None else "?"
-        self.feedback_message = f"step {episode.n_actions}: {n} objects in the bin"
+        if obs.ground_truth is not None:
+            in_bin = counted(len(obs.ground_truth.objects), "object")
+        else:
+            in_bin = "? objects"
+        self.feedback_message = f"step {episode.n_actions}: {in_bin} in the bin"
         return Status.SUCCESS
 
 
@@ -79,7 +83,7 @@ class Segment(_Perceiving, leaf_name="segment"):
         if planner is not None:  # the image grasp planner plans on these masks
             planner.observe_masks(obs, masks)
         self.bb.masks = masks
-        self.feedback_message = f"{len(masks)} visible objects"
+        self.feedback_message = f"{counted(len(masks), 'visible object')}"
         return Status.SUCCESS
 
 

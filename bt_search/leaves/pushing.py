@@ -7,6 +7,7 @@ import py_trees
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
 from bt_search.leaves.grasping import OBJECT_FILTERS, select_objects
+from bt_search.leaves.words import counted
 
 Status = py_trees.common.Status
 
@@ -72,5 +73,7 @@ class PushStreakBelow(Leaf, leaf_name="push_streak_below"):
     def update(self) -> Status:
         streak = self.bb.episode.push_streak
         ok = streak < self.args["max"]
-        self.feedback_message = f"{streak} pushes in a row" + ("" if ok else " (limit)")
+        self.feedback_message = f"{counted(streak, 'push', 'pushes')} in a row" + (
+            "" if ok else " (limit)"
+        )
         return Status.SUCCESS if ok else Status.FAILURE

@@ -86,9 +86,47 @@ class EpisodeResult:
 
 
 def _reset_blackboard(state: EpisodeState) -> None:
+    """Empty py_trees' global blackboard and put a fresh episode on it.
+
+    Every key goes, not only the standard ones: a user leaf's own keys (its ``WRITES``, or
+    anything written behind the blackboard's back) must not reach the next episode, which
+    then sees the blackboard a fresh process would. The standard keys start as None.
+    """
+    py_trees.blackboard.Blackboard.storage.clear()
     for key in BLACKBOARD_KEYS:
         py_trees.blackboard.Blackboard.set("/" + key, None)
     py_trees.blackboard.Blackboard.set("/episode", state)
+
+
+LOOP_TIMERS = ("total", "reset", "planning", "perception", "tree")
+"""The timing keys the episode loop measures itself; a backend timer of the same name is
+reported as ``backend_<name>``."""
+
+
+def _timing(
+    t_start: float,
+    t_ticks: float,
+    t_end: float,
+    backend_s: dict[str, float],
+    planning: float,
+    perception: float,
+) -> dict[str, float]:
+    """An episode's ``timing``: the loop's own timers and every timer of the backend.
+
+    ``backend_s`` holds the seconds each backend timer grew by during the ticks
+    (``physics`` and ``rendering`` always, then the backend's others in its order, such as
+    a robot's ``motion``). ``tree`` is what remains of the ticks' wall time once every
+    backend timer, planning and perception are taken out: the tree's own time (so a
+    backend's timers must not overlap: each second in one of them).
+    """
+    timing = {"total": t_end - t_start, "reset": t_ticks - t_start}
+    for key, seconds in backend_s.items():
+        timing[f"backend_{key}" if key in LOOP_TIMERS else key] = seconds
+    outside = sum(backend_s.values()) + planning + perception
+    timing["planning"] = planning
+    timing["perception"] = perception
+    timing["tree"] = max(0.0, t_end - t_ticks - outside)
+    return timing
 
 
 def _rewards(steps: list[StepRecord], success: bool) -> None:
@@ -151,11 +189,12 @@ def run_episode(
         raise
     t_end = time.perf_counter()
     timers = getattr(backend, "timers", {})
-    physics = timers.get("physics", 0.0) - timers0.get("physics", 0.0)
-    rendering = timers.get("rendering", 0.0) - timers0.get("rendering", 0.0)
+    backend_s = {
+        key: timers.get(key, 0.0) - timers0.get(key, 0.0)
+        for key in dict.fromkeys(["physics", "rendering", *timers0, *timers])
+    }
     planning = planner.timers["planning"] - plan0
     perception = state.timers["perception"]
-    tick_time = t_end - t_ticks
     success = status == Status.SUCCESS
     failure_mode, message = None, ""
     if not success:
@@ -167,16 +206,7 @@ def run_episode(
         else:
             failure_mode, message = "no_action", "the tree failed without a named failure mode"
     _rewards(state.steps, success)
-    tree_s = max(0.0, tick_time - physics - rendering - planning - perception)
-    timing = {
-        "total": t_end - t_start,
-        "reset": t_ticks - t_start,
-        "physics": physics,
-        "rendering": rendering,
-        "planning": planning,
-        "perception": perception,
-        "tree": tree_s,
-    }
+    timing = _timing(t_start, t_ticks, t_end, backend_s, planning, perception)
     bt.root.stop(Status.INVALID)
     target = getattr(heap, "target", None)
     vis = getattr(heap, "visible_fraction", None)
