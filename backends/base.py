@@ -15,13 +15,18 @@ class ActionResult:
     """What one action did.
 
     outcome: ``lifted`` (the grasped object left the bin in the gripper), ``moved``
-    (a push moved things), ``nothing`` (the action changed nothing, e.g. a failed
-    grasp), ``collision`` (the tool could not reach its pose), ``dropped`` (grasped, lost
+    (a push moved the object it was for), ``nothing`` (the action did not do what it was
+    for: a failed grasp, or a push that left its object where it was, even if it nudged
+    others), ``collision`` (the tool could not reach its pose), ``dropped`` (grasped, lost
     on the way out). ``removed``: ids of every object that left the bin during the action
     (the lifted one included). ``duration_s``: simulated or robot time of the action.
     ``message``: why, in words a person can read in a trace. ``touched``: the id of the
     object the action physically acted on, where the backend knows it (a simulation; with
-    image-only perception an action names a mask, not an object).
+    image-only perception an action names a mask, not an object). ``displacement``: how
+    far (m) the action moved the object it was for, where the backend measures it (the
+    simulation, for pushes: the centre of mass from before the push to after the heap
+    settled; a robot may estimate it from depth images); None where it is not measured,
+    so a backend written before this field needs no change.
     """
 
     action: Action
@@ -31,6 +36,7 @@ class ActionResult:
     duration_s: float = 0.0
     message: str = ""
     touched: int | None = None
+    displacement: float | None = None
 
 
 @dataclass(frozen=True)

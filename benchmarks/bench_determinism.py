@@ -25,9 +25,18 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
-
+# the environment as given, before the pin below adds to it: the runs' processes start
+# from it, so a native run is not handed this process's pinned torch and thread settings
+GIVEN_ENV = dict(os.environ)
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import primitives  # noqa: E402,F401  first: this process compares arrays pinned too
+
+# isort: split
+
+import numpy as np  # noqa: E402
+
 BT = [str(Path(sys.executable).parent / "bt-search")]
 TREES = [
     str(ROOT / "trees" / f"{t}.yaml")
@@ -69,7 +78,7 @@ def _run(cmd: list[str], env: dict[str, str]) -> float:
 
 def work(out: Path, size: int, count: int, extra: dict[str, str]) -> dict:
     """Heaps + six trees into ``out``; returns CPU seconds per phase and the records."""
-    env = {**os.environ, "BT_SEARCH_CACHE": str(out / "cache"), **extra}
+    env = {**GIVEN_ENV, "BT_SEARCH_CACHE": str(out / "cache"), **extra}
     for key in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE"):
         if key not in extra:
             env.pop(key, None)

@@ -17,10 +17,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+import primitives  # noqa: E402,F401  first: pins the CPU kernels before numpy loads
+
+# isort: split
+
+import numpy as np  # noqa: E402
 
 from backends import get_backend  # noqa: E402
 from bt_search.language.loader import load_tree  # noqa: E402

@@ -266,3 +266,59 @@ def test_cli_missing_file_in_process(tmp_path, capsys):
 
     assert main(["heaps", "show", str(tmp_path / "no.jsonl")]) == 2
     assert "no.jsonl: no such file" in capsys.readouterr().err
+
+
+# -- heaps show --out: a file, a directory, or one line of error ---------------------------
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    ("given", "written"),
+    [
+        ("pics", "pics/heap_1.png"),  # an existing directory
+        ("new/", "new/heap_1.png"),  # a new directory, named as one
+        ("fresh", "fresh/heap_1.png"),  # a new name without a suffix: a directory
+        ("x.png", "x.png"),
+        ("", "heap_1.png"),  # --out alone: in the current directory
+    ],
+)
+def test_cli_show_draws_into_a_file_or_a_directory(
+    saved, tmp_path, capsys, monkeypatch, given, written
+):
+    from bt_search.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "pics").mkdir()
+    args = ["--out"] if given == "" else ["--out", given]
+    assert main(["heaps", "show", str(saved), "1", *args]) == 0, capsys.readouterr().err
+    assert f"picture: {written}" in capsys.readouterr().out
+    assert (tmp_path / written).read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.mark.parametrize(
+    ("given", "needle"),
+    [
+        ("x.jpg", "--out x.jpg: a heap is drawn as PNG"),
+        ("heaps.jsonl", "--out heaps.jsonl: a heap is drawn as PNG"),
+        ("heaps.jsonl/", "--out heaps.jsonl/: is a file, not a directory"),
+        ("heaps.jsonl/x.png", "--out heaps.jsonl/x.png: heaps.jsonl is a file, not a directory"),
+    ],
+)
+def test_cli_show_out_errors_are_one_line(saved, tmp_path, capsys, monkeypatch, given, needle):
+    from bt_search.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(["heaps", "show", str(saved), "1", "--out", given]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and needle in captured.err, captured.err
+    assert captured.out == ""  # refused before the heap is listed or drawn
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc")
+def test_cli_show_out_that_cannot_be_written_is_one_line(saved):
+    # nobody, root included, can make a file in /proc; a command-line run, so that a
+    # crash would show as a traceback
+    p = cli("heaps", "show", str(saved), "0", "--out", "/proc/bt_search_heap.png")
+    _assert_one_line_error(p, "--out", "/proc")

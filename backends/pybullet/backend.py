@@ -26,6 +26,7 @@ from backends.pybullet.heaps import (
     Heap,
     HeapConfig,
     check_heap_size,
+    check_positions_apart,
     finish_heap,
     generate_heap,
     max_heap_size,
@@ -147,11 +148,14 @@ class PybulletBackend:
 
         The objects are placed as given, optionally left to settle, then masks are rendered
         and the most occluded object becomes the target. The backend is reset to the heap.
+        Raises ValueError, before placing anything, for two objects at the same position
+        (the physics would throw them apart; see ``heaps.check_positions_apart``).
         """
         poses = np.asarray(poses, dtype=float).reshape(-1, 7)
         if len(poses) != len(models):
             raise ValueError(f"{len(models)} models but {len(poses)} poses")
         check_heap_size(len(models), self.max_heap_size)
+        check_positions_apart(models, poses)
         t0 = time.perf_counter()
         r0 = self.timers["rendering"]
         self._build(models, poses)
@@ -173,7 +177,8 @@ class PybulletBackend:
     def check_heap(self, heap: Heap) -> None:
         """Raise ValueError, saying which object and why, if ``heap`` cannot be loaded here:
         a model not in this backend's object set, or a pose that is no resting pose (a
-        position more than 1 m from the bin, a quaternion not of unit length)."""
+        position more than 1 m from the bin, a quaternion not of unit length). Two objects
+        at the same position are refused earlier, when the :class:`Heap` is made."""
         reach = max(self.bin.inner_size) / 2 + 1.0
         xyz = heap.poses[:, :3]
         norms = np.sqrt(np.sum(heap.poses[:, 3:] * heap.poses[:, 3:], axis=1))

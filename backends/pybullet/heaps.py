@@ -23,6 +23,43 @@ from backends.pybullet.objects import ObjectSet, SplitQuery
 from backends.pybullet.world import PhysicsConfig, World
 
 HEAP_FORMAT = "bt_search.heap/1"
+SAME_POSITION_TOLERANCE = 0.001
+"""Centres of mass closer than this (m) are one position: two objects cannot rest there.
+
+No generated heap comes near it (the closest centres in the 3000 heaps of
+``results/paper_study`` are 16 mm apart, and the thinnest model of the default set is
+15 mm thick), so a heap with such a pair was written by hand or by a bug, and its
+objects would be thrown apart by the physics at the first step."""
+
+
+def coincident_objects(
+    poses: np.ndarray, tolerance: float = SAME_POSITION_TOLERANCE
+) -> tuple[int, int, float] | None:
+    """The first pair (i, j, distance m), i < j, of objects whose positions ((N,7) or
+    (N,3) rows) are within ``tolerance`` of each other, or None."""
+    xyz = np.asarray(poses, dtype=np.float64).reshape(len(poses), -1)[:, :3]
+    if len(xyz) < 2:
+        return None
+    d = np.sqrt(np.sum((xyz[:, None, :] - xyz[None, :, :]) ** 2, axis=2))
+    i, j = np.nonzero(np.triu(d <= tolerance, k=1))
+    if len(i) == 0:
+        return None
+    return int(i[0]), int(j[0]), float(d[i[0], j[0]])
+
+
+def check_positions_apart(models: Sequence[str], poses: np.ndarray) -> None:
+    """Raise ValueError naming the two objects if two of them are at the same position
+    (within :data:`SAME_POSITION_TOLERANCE`)."""
+    pair = coincident_objects(poses)
+    if pair is None:
+        return
+    i, j, dist = pair
+    x, y, z = (float(v) for v in np.asarray(poses)[i, :3])
+    raise ValueError(
+        f"objects {i} ({models[i]}) and {j} ({models[j]}) are at the same position "
+        f"({x:.3f}, {y:.3f}, {z:.3f}) m ({dist * 1000:.2f} mm apart, at most "
+        f"{SAME_POSITION_TOLERANCE * 1000:g} mm): two objects cannot rest in one place"
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,7 +69,9 @@ class Heap:
     ``poses`` (N,7): position (m) and quaternion (x, y, z, w) of each object's centre of
     mass frame in the world; ``target`` index into ``models``; ``visible_fraction`` the
     modal/amodal area ratio of each object at rest (empty if unknown). Equality compares
-    poses bit for bit.
+    poses bit for bit. Raises ValueError for an impossible heap: counts that disagree, a
+    target that is not one of its objects, two objects at the same position
+    (:func:`check_positions_apart`).
     """
 
     seed: int
@@ -53,6 +92,7 @@ class Heap:
             raise ValueError(f"heap target {self.target} is not an object of the heap")
         if self.visible_fraction and len(self.visible_fraction) != len(self.models):
             raise ValueError("heap visible_fraction must have one value per object")
+        check_positions_apart(self.models, poses)
 
     def __len__(self) -> int:
         return len(self.models)
@@ -88,17 +128,23 @@ class Heap:
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> Heap:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`. A ValueError for an impossible heap starts
+        ``heap I:`` where ``d`` has an ``index`` (as the lines of a heap file do)."""
         fmt = d.get("format", HEAP_FORMAT)
         if fmt != HEAP_FORMAT:
             raise ValueError(f"unknown heap format {fmt!r} (expected {HEAP_FORMAT!r})")
-        return Heap(
-            seed=int(d["seed"]),
-            models=tuple(d["models"]),
-            poses=np.asarray(d["poses"], dtype=np.float64),
-            target=int(d["target"]),
-            visible_fraction=tuple(d.get("visible_fraction", ())),
-        )
+        try:
+            return Heap(
+                seed=int(d["seed"]),
+                models=tuple(d["models"]),
+                poses=np.asarray(d["poses"], dtype=np.float64),
+                target=int(d["target"]),
+                visible_fraction=tuple(d.get("visible_fraction", ())),
+            )
+        except ValueError as e:
+            if "index" not in d:
+                raise
+            raise ValueError(f"heap {d['index']}: {e}") from None
 
 
 @dataclass(frozen=True)
@@ -243,7 +289,10 @@ def finish_heap(
         camera,
         world.client,
         {oid: world.bodies[oid] for oid in ids},
-        {oid: world.vertices_world(oid) for oid in ids},
+        {
+            oid: world.parts_world(oid) if world.models[oid].parts else world.vertices_world(oid)
+            for oid in ids
+        },
         timers,
         render=world.render,
     )

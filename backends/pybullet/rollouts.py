@@ -64,8 +64,11 @@ class RolloutConfig:
     constraint of at most ``push_max_force``; like a force-limited robot it stops where
     the contact forces on it exceed ``push_force_limit`` or it lags its goal by more than
     ``push_blocked_lag`` (pressing a rigid heap against a rigid wall would otherwise
-    squeeze objects through the 1 cm wall). A push that displaced nothing by more than
-    ``moved_threshold`` reports ``nothing``.
+    squeeze objects through the 1 cm wall). A push is judged by the object it was for:
+    its centre of mass's displacement from before the push to after the settle is the
+    result's ``displacement`` (m), and a push that moved it ``moved_threshold`` or less
+    reports ``nothing``, whatever else it nudged (a push that misses its object, or
+    presses it against a wall).
 
     After an action everything settles until it is slower than ``settle_rest_speed`` (m/s;
     the angular limit scaled alike: 0.5 rad/s), for at most ``settle_max_steps`` steps.
@@ -394,23 +397,31 @@ def _finish(
     t0: float,
     message: str,
     lifted: int | None = None,
-    before: dict[int, np.ndarray] | None = None,
+    pushed: tuple[int, np.ndarray] | None = None,
 ) -> ActionResult:
-    """Settle, remove objects that left the bin, and build the result."""
+    """Settle, remove objects that left the bin, and build the result.
+
+    ``pushed``: (object id, its position before a push): the push's outcome is ``moved``
+    only if that object moved more than ``cfg.moved_threshold`` (measured after the
+    settle, before objects that left the bin are removed)."""
     world.settle(max_steps=cfg.settle_max_steps, min_steps=8, rest_speed=cfg.settle_rest_speed)
+    displacement = None
+    if pushed is not None:
+        oid, pos0 = pushed
+        displacement = float(np.linalg.norm(np.asarray(world.pose(oid)[0]) - pos0))
+        if displacement > cfg.moved_threshold:
+            message += f"; object {oid} moved {displacement * 100:.1f} cm"
+        else:
+            outcome = "nothing"
+            message += (
+                f"; object {oid} moved {displacement * 1000:.1f} mm "
+                f"(not more than {cfg.moved_threshold * 1000:g} mm)"
+            )
     removed = [] if lifted is None else [lifted]
     for oid in sorted(world.bodies):
         if not world.in_bin(oid):
             world.remove_object(oid)
             removed.append(oid)
-    if before is not None and outcome == "moved":
-        moved = any(
-            oid not in world.bodies
-            or np.linalg.norm(world.pose(oid)[0] - pos0) > cfg.moved_threshold
-            for oid, pos0 in before.items()
-        )
-        if not moved:
-            outcome, message = "nothing", "the push touched nothing"
     if len(removed) > (1 if lifted is not None else 0):
         others = [r for r in removed if r != lifted]
         message += f"; object(s) {', '.join(map(str, others))} left the bin"
@@ -421,6 +432,7 @@ def _finish(
         lifted=lifted,
         duration_s=world.sim_time - t0,
         message=message,
+        displacement=displacement,
     )
 
 
@@ -663,7 +675,9 @@ def push(world: World, a: Push, cfg: RolloutConfig, commanded: Action) -> Action
             f"pusher hits {_describe_body(world, body)} at the start "
             f"(penetration {depth * 1000:.1f} mm)",
         )
-    before = {oid: world.pose(oid)[0] for oid in world.bodies}
+    if a.object_id not in world.bodies:
+        return _world_result(commanded, "nothing", f"object {a.object_id} is not in the bin")
+    pos0 = np.asarray(world.pose(a.object_id)[0], dtype=float)
     col = p.createCollisionShape(p.GEOM_BOX, halfExtents=(hx, hy, hz), physicsClientId=c)
     tool = p.createMultiBody(
         cfg.push_tool_mass, col, -1, (s + lift).tolist(), quat, physicsClientId=c
@@ -695,7 +709,7 @@ def push(world: World, a: Push, cfg: RolloutConfig, commanded: Action) -> Action
         message = f"pusher blocked after {travelled * 100:.1f} of {length * 100:.1f} cm"
     else:
         message = f"pushed {length * 100:.1f} cm"
-    return _finish(world, commanded, "moved", cfg, t0, message, before=before)
+    return _finish(world, commanded, "moved", cfg, t0, message, pushed=(a.object_id, pos0))
 
 
 def execute(

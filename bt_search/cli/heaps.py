@@ -162,8 +162,36 @@ def _show_heap(ds: HeapDataset, file: str, index: int, out: Path | None) -> None
     try:
         write_png(out, draw_observation(obs, caption=caption))
     except OSError as e:
-        raise _usage_error(str(e)) from None
+        why = f"cannot write {out} ({e.strerror})" if e.strerror else str(e)
+        raise _usage_error(f"--out: {why}") from None
     print(f"picture: {out}")
+
+
+def _picture_path(raw: str, index: int) -> Path:
+    """Where ``--out RAW`` draws heap ``index``: ``heap_INDEX.png`` in the current directory
+    (no value), inside RAW (an existing directory, a name ending in ``/``, or a new name
+    without a suffix: made), or RAW itself (a ``.png`` name). Anything else, and a path
+    through a file, is a one-line usage error, before anything is drawn."""
+    name = f"heap_{index}.png"
+    if raw == "":
+        return Path(name)
+    path = Path(raw)
+    as_dir = path.is_dir() or raw.endswith(("/", os.sep)) or (not path.exists() and not path.suffix)
+    if as_dir and path.exists() and not path.is_dir():
+        raise _usage_error(f"--out {raw}: is a file, not a directory")
+    out = path / name if as_dir else path
+    if not as_dir and path.suffix.lower() != ".png":
+        raise _usage_error(
+            f"--out {raw}: a heap is drawn as PNG: give a file name ending in .png or a directory"
+        )
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise _usage_error(f"--out {raw}: {parent} is a file, not a directory")
+            if not os.access(parent, os.W_OK):
+                raise _usage_error(f"--out {raw}: cannot write in {parent} (permission denied)")
+            break
+    return out
 
 
 def cmd_heaps_show(args: argparse.Namespace) -> int:
@@ -179,9 +207,7 @@ def cmd_heaps_show(args: argparse.Namespace) -> int:
         raise _usage_error(
             f"heap index {args.index} is out of range: {args.file} has {len(ds)} heaps{last}"
         )
-    out = None
-    if args.out is not None:
-        out = Path(args.out or f"heap_{args.index}.png")
+    out = None if args.out is None else _picture_path(args.out, args.index)
     _show_heap(ds, args.file, args.index, out)
     return 0
 
@@ -217,7 +243,8 @@ def add_heaps_commands(sub: Any) -> None:
         "--out",
         nargs="?",
         const="",
-        metavar="PNG",
-        help="draw heap INDEX (default file heap_INDEX.png in the current directory)",
+        metavar="PNG|DIR",
+        help="draw heap INDEX into a .png file, or as heap_INDEX.png into a directory "
+        "(default: heap_INDEX.png in the current directory)",
     )
     s.set_defaults(func=_reported(cmd_heaps_show))

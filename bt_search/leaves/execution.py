@@ -74,6 +74,7 @@ class Execute(Leaf, leaf_name="execute"):
                 message=result.message,
                 action=action,
                 removed=tuple(result.removed),
+                displacement=getattr(result, "displacement", None),
             )
         )
         episode.push_streak = episode.push_streak + 1 if action.primitive == "push" else 0

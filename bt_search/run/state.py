@@ -34,9 +34,12 @@ class StepRecord:
     reward: float = 0.0
     action: Action | None = None
     removed: tuple[int, ...] = ()
+    displacement: float | None = None
+    """How far (m) the action moved the object it was for, where the backend measured it
+    (a simulated push); written to the JSON only where it is known."""
 
     def to_json(self) -> dict:
-        return {
+        out = {
             "primitive": self.primitive,
             "object": self.object,
             "target": self.target,
@@ -47,6 +50,9 @@ class StepRecord:
             "removed": list(self.removed),
             "message": self.message,
         }
+        if self.displacement is not None:
+            out["displacement"] = round(self.displacement, 6)
+        return out
 
 
 @dataclass
