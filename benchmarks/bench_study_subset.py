@@ -58,6 +58,9 @@ VOLATILE = {
     "heap_s",
     "tree_file",
     "params",  # records carry their params since issue 15; the study's do not
+    "tree_sha256",  # since issue 19, as the supervisor field and retried heaps' deaths
+    "supervisor",
+    "worker_deaths",
 }
 
 

@@ -1,8 +1,8 @@
 """The bench end to end: ``--set`` through worker processes and Ray tasks, the params a
-record ran with, and errors (retried and replaced on resume, a worker that dies, the
-command's exit status). Heaps are built by hand (tests/hand_heaps.py) and saved to a
-file, so every episode is known: Largest-First lifts the target at once, and with
-``t_thresh=1.01`` no grasp qualifies."""
+record ran with, and errors (retried and replaced on resume, the command's exit
+status; workers that die: tests/test_bench_faults.py). Heaps are built by hand
+(tests/hand_heaps.py) and saved to a file, so every episode is known: Largest-First lifts
+the target at once, and with ``t_thresh=1.01`` no grasp qualifies."""
 
 from __future__ import annotations
 
@@ -124,17 +124,3 @@ def test_errors_are_retried_replaced_and_fail_the_command(backend, tmp_path, cap
     assert second[0] == first[0]
     assert (second[1]["index"], second[1]["success"], second[1]["seed"]) == (1, True, 6)
     assert json.loads((out / "summary.json").read_text())["errors"] == 0
-
-
-def test_a_worker_that_dies_leaves_a_record(heap_file, tmp_path):
-    out = tmp_path / "out"
-    tree = TEST_TREES / "die_mid_episode.yaml"
-    bt_search.run_bench([tree], [heap_file], out, workers=1, progress=False)
-    lines = _lines(out)
-    assert [r["index"] for r in lines] == [0, 1]
-    for r in lines:
-        assert set(r) == {"tree_file", "heap_file", "index", "error"}
-        assert r["error"] == (
-            "worker failed: BrokenProcessPool: A process in the process pool was terminated"
-            " abruptly while the future was running or pending."
-        )

@@ -27,6 +27,7 @@ DATASET_SEED = 3
 def _stable(record: dict) -> dict:
     """A result without what varies from run to run (timing) or is not the result."""
     skip = ("timing", "environment", "tree_file", "heap_file", "index", "pid", "wall_s")
+    skip += ("tree_sha256", "supervisor")  # where a bench record says what it ran with
     return {k: v for k, v in record.items() if k not in skip and not k.startswith("worker")}
 
 

@@ -43,8 +43,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def interrupted_message(args: argparse.Namespace, argv: list[str]) -> str:
+    """What Ctrl-C prints: for a bench, where the finished episodes are and the command
+    that resumes it (the same command, the same --out)."""
+    out = getattr(args, "out", None)
+    if args.command == "bench" and out and not getattr(args, "report", None):
+        import shlex
+
+        return (
+            f"bt-search: interrupted; the finished episodes are kept in {out}/results.jsonl:"
+            " to resume, run the same command again with the same --out: "
+            + shlex.join(["bt-search", *argv])
+        )
+    return "bt-search: interrupted"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
@@ -59,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bt-search: robot: {e}", file=sys.stderr)
         return EXIT_ROBOT
     except KeyboardInterrupt:
-        print("bt-search: interrupted", file=sys.stderr)
+        print(interrupted_message(args, argv), file=sys.stderr)
         return 130
     except BrokenPipeError:  # `bt-search leaves | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

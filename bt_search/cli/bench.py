@@ -2,8 +2,12 @@
 
 bt-search bench TREE... (--heaps FILE... | --heap-size N... --count K) [--seed S]
                 [--workers W] [--ray ADDRESS] [--set K=V ...] [--trace-first K]
-                [--supervisor script:RULE] --out DIR
-bt-search bench --report DIR      # rebuild the report from DIR/results.jsonl alone
+                [--supervisor script:RULE] [--skip-corrupt] --out DIR
+bt-search bench --report DIR [--skip-corrupt]   # rebuild the report from DIR/results.jsonl
+
+Rerunning the same command resumes (the settings must match the records there). A corrupt
+line in DIR/results.jsonl stops the command (exit 2, the line named, the file untouched);
+``--skip-corrupt`` goes on without it.
 
 Traced episodes (OUT/traces/*/) get a replay page each, linked from summary.md.
 """
@@ -28,7 +32,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.report:
         if args.trees or args.heaps or args.heap_size or args.out:
             raise UsageError("--report DIR takes no trees, heaps or --out")
-        md = rebuild_report(Path(args.report))
+        md = rebuild_report(Path(args.report), skip_corrupt=args.skip_corrupt)
         link_traces(Path(args.report))
         print(f"wrote {md}")
         return 0
@@ -66,12 +70,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
             ray_address=args.ray,
             backend_options=backend_options(args),
             supervisor=args.supervisor,
+            skip_corrupt=args.skip_corrupt,
         )
     except DatasetError as e:
         raise UsageError(str(e)) from None
     print((out / "summary.md").read_text(), end="")
     print(f"wrote {out}/results.jsonl, summary.json, summary.md, *.png")
-    records = read_results(out / RESULTS)
+    records = read_results(out / RESULTS, skip_corrupt=args.skip_corrupt)
     if args.trace_first:
         trace_first(args, out, records)
     link_traces(out)
@@ -191,8 +196,9 @@ def add_bench_commands(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="run every tree on every heap (parallel, resumable) and write a report",
         description="Run every TREE on every heap; results.jsonl, summary.md/json and figures "
-        "go to --out DIR. Rerunning the same command resumes. --report DIR rebuilds the "
-        "report from DIR/results.jsonl.",
+        "go to --out DIR. Rerunning the same command resumes; a resume whose trees, --set, "
+        "--supervisor, backend options or checkpoints differ from the records there is "
+        "refused. --report DIR rebuilds the report from DIR/results.jsonl.",
     )
     b.add_argument("trees", nargs="*", metavar="TREE")
     b.add_argument("--heaps", nargs="+", metavar="FILE", help="heap dataset files")
@@ -230,4 +236,11 @@ def add_bench_commands(sub: argparse._SubParsersAction) -> None:
         help="also trace the first K episodes (work order) into OUT/traces/",
     )
     b.add_argument("--report", metavar="DIR", help="rebuild DIR's report from results.jsonl")
+    b.add_argument(
+        "--skip-corrupt",
+        action="store_true",
+        help="go on without the corrupt lines of results.jsonl (they stay in the file, are"
+        " named on stderr and in summary.md, and their episodes run again); without it a"
+        " corrupt line stops the command",
+    )
     b.set_defaults(func=cmd_bench)

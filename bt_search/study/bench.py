@@ -10,33 +10,48 @@ on (tree, overrides, heap), never on which worker ran it or in what order.
 
 The parent appends one JSON line per finished episode to ``OUT/results.jsonl`` (flushed
 and fsynced), so a killed run loses only the heaps in flight; running the same command
-again skips every key already there. An episode that raises is written as an error line
-(``"error": ...``), listed in the report and retried by the next run, whose record then
-replaces the error line (one line per episode); it never stops the run. A worker that
-dies mid-episode leaves error lines (``"worker failed: ..."``) for the heaps it had.
+again skips every key already there. A resume must run what the records there ran: the
+same tree file (its sha256, subtrees included), params, supervisor, backend options and
+checkpoints; any difference is refused (UsageError, one line naming it), never mixed
+in. An episode that raises is written as an error line (``"error": ...``), listed in the
+report and retried by the next run, whose record then replaces the error line (one line
+per episode); it never stops the run. A worker process that dies under a heap is
+replaced and the heap tried again on the new one; a heap under which
+:data:`WORKER_TRIES` workers died is given up, with error lines naming it
+(``"worker failed: WorkerDiedError: ..."``), and the rest of the bench goes on.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import multiprocessing as mp
 import os
 import resource
+import signal
 import sys
 import time
 import traceback
-from collections.abc import Iterable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
 from typing import Any
 
+from bt_search.errors import UsageError
+from bt_search.study.report import BACKEND_DEFAULTS
 from bt_search.study.results import (
     RESULTS,
+    CorruptResultsError,
+    ResultsScan,
     drop_results,
     item_key,
     read_results,
+    repair_tail,
     result_keys,
+    scan_results,
     split_results,
 )
 from bt_search.study.workers import ONE_THREAD, one_thread_env
@@ -234,6 +249,10 @@ def run_unit(items: list[dict]) -> list[dict]:
                     max_ticks=10**7 if spec else None,  # as run_one: the leaf bounds its waits
                 )
                 record = {**result.to_json(), **keys}
+                # what a resume must match (run_bench checks it): the tree file's bytes
+                # and who answered human_select (None for a tree that never asks)
+                record["tree_sha256"] = item.get("tree_sha256")
+                record["supervisor"] = spec
                 if _WORKER["backend_options"]:
                     record["backend_options"] = _WORKER["backend_options"]
                     if _WORKER["backend_options"].get("perception") == "image":
@@ -274,39 +293,180 @@ def _ray_task(
 
 
 # -- parent side ----------------------------------------------------------------------------
-# one process per core: keep numeric libraries in each worker to one thread
+WORKER_TRIES = 3
+"""A heap is tried on at most this many worker processes: one that kills its worker
+(a segfault, the OOM killer, ``os._exit``) every time is given up after the third death,
+as error lines of its own; a heap whose worker died once or twice runs again on a new one."""
+
+
+class WorkerDiedError(Exception):
+    """The worker processes running one heap died :data:`WORKER_TRIES` times."""
+
+
 def _lost(unit: list[dict], why: str) -> Iterator[dict]:
     """Error records for every item of a unit whose worker died."""
     for item in unit:
         yield {**result_keys(item), "error": why}
 
 
-def _pool_results(
-    units: list[list[dict]], workers: int, overrides: list[str], backend_options: dict
-) -> Iterator[dict]:
-    ctx = mp.get_context("spawn")  # children read os.environ at start (forkserver may not)
-    with (
-        one_thread_env(),
-        ProcessPoolExecutor(
-            max_workers=min(workers, len(units)),
-            mp_context=ctx,
-            initializer=_init_worker,
-            initargs=(overrides, backend_options),
-        ) as pool,
-    ):
-        pending = {pool.submit(run_unit, unit): unit for unit in units}
+def _heap_name(unit: list[dict]) -> str:
+    return f"heap #{unit[0]['index']} of {unit[0]['heap_file']}"
+
+
+def _exit_reason(code: int | None) -> str:
+    """How a worker process ended, in words: ``exit code 3``, ``killed by SIGKILL``."""
+    if code is None:
+        return "no exit code"
+    if code < 0:
         try:
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    unit = pending.pop(fut)
-                    try:
-                        yield from fut.result()
-                    except Exception as e:  # a worker died (segfault, OOM): record, go on
-                        yield from _lost(unit, f"worker failed: {type(e).__name__}: {e}")
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+def _worker_main(conn: Any, overrides: list[str], backend_options: dict) -> None:
+    """A worker process: set up (``_init_worker``), then run the units the parent sends
+    on ``conn`` (None: stop), answering each with its records."""
+    try:
+        _init_worker(overrides, backend_options)
+    except Exception as e:  # noqa: BLE001 - the parent records it for the heaps
+        conn.send(("init_failed", f"{type(e).__name__}: {e}"))
+        return
+    except KeyboardInterrupt:
+        return
+    try:
+        conn.send(("ready", None))  # a death from here on is the heap's, not the set-up's
+        while (unit := conn.recv()) is not None:
+            conn.send(("done", run_unit(unit)))
+    except (KeyboardInterrupt, EOFError, BrokenPipeError):
+        return  # Ctrl-C reaches the workers too: the parent says how to resume
+
+
+class _Worker:
+    """One worker process, its end of the pipe, and the unit it is running (or None)."""
+
+    def __init__(self, ctx: Any, overrides: list[str], backend_options: dict) -> None:
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_worker_main, args=(child, overrides, backend_options), name="bench worker"
+        )
+        self.proc.start()
+        child.close()
+        self.unit: int | None = None
+        self.ready = False  # set up (backend, planner): it said so
+
+    def give(self, index: int, unit: list[dict]) -> None:
+        self.unit = index
+        with contextlib.suppress(OSError):  # it died before it got the work: seen on wait
+            self.conn.send(unit)
+
+    def answer(self) -> tuple[str, Any] | None:
+        """Its message once it has one, None while it is still working; ("died", reason)
+        when the process is gone without an answer."""
+        if self.conn.poll():
+            try:
+                return self.conn.recv()
+            except (EOFError, OSError):
+                pass
+        elif self.proc.is_alive():
+            return None
+        self.proc.join()
+        return ("died", _exit_reason(self.proc.exitcode))
+
+    def stop(self) -> None:
+        if self.proc.is_alive() and self.unit is None:
+            with contextlib.suppress(OSError):
+                self.conn.send(None)
+            self.proc.join(timeout=10)
+        if self.proc.is_alive():  # interrupted mid-heap: that heap is lost, as documented
+            self.proc.terminate()
+            self.proc.join(timeout=10)
+        self.conn.close()
+
+
+def _pool_results(
+    units: list[list[dict]],
+    workers: int,
+    overrides: list[str],
+    backend_options: dict,
+    notify: Callable[[str], None] = lambda text: None,
+    tries: int = WORKER_TRIES,
+) -> Iterator[dict]:
+    """Run the units on ``workers`` processes of our own, a unit at a time each, so that a
+    worker that dies is known with the unit it was running: it is replaced, and its unit
+    runs again on the new worker (the others' work goes on), up to ``tries`` deaths. A
+    worker that dies or fails before it is set up is not its unit's fault: the unit waits
+    for the next worker, and after ``tries`` such failures in a row the units left are
+    error lines (``worker failed: could not start a worker: ...``)."""
+    ctx = mp.get_context("spawn")  # children read os.environ at start (forkserver may not)
+    todo = deque(range(len(units)))
+    deaths: dict[int, list[str]] = {}
+    pool: list[_Worker] = []
+    start_failures = 0  # in a row
+    with one_thread_env():  # the env each worker (replacements too) starts with
+        try:
+            while True:
+                busy = [w for w in pool if w.unit is not None]
+                while todo and len(busy) < workers:
+                    w = next((w for w in pool if w.unit is None), None)
+                    if w is None:
+                        w = _Worker(ctx, overrides, backend_options)
+                        pool.append(w)
+                    i = todo.popleft()
+                    w.give(i, units[i])
+                    busy.append(w)
+                if not busy:
+                    return
+                wait_ready([w.conn for w in busy] + [w.proc.sentinel for w in busy])
+                for w in busy:
+                    msg = w.answer()
+                    if msg is None:
+                        continue
+                    kind, what = msg
+                    if kind == "ready":
+                        w.ready, start_failures = True, 0
+                        continue
+                    u, w.unit = w.unit, None
+                    assert u is not None
+                    unit = units[u]
+                    if kind == "done":
+                        for rec in what:
+                            if u in deaths:
+                                rec["worker_deaths"] = len(deaths[u])
+                            yield rec
+                        continue
+                    pool.remove(w)
+                    w.stop()
+                    if kind == "init_failed" or not w.ready:
+                        start_failures += 1
+                        why = f"could not start a worker process ({what})"
+                        notify(f"bench: {why}")
+                        if start_failures < tries:
+                            todo.appendleft(u)  # not the heap's fault: the next worker runs it
+                            continue
+                        for v in [u, *todo]:  # every new worker fails the same way
+                            yield from _lost(units[v], f"worker failed: {why}")
+                        todo.clear()
+                        continue
+                    deaths.setdefault(u, []).append(what)
+                    n = len(deaths[u])
+                    if n < tries:
+                        notify(
+                            f"bench: the worker running {_heap_name(unit)} died ({what});"
+                            f" trying it on a new worker ({n + 1} of {tries})"
+                        )
+                        todo.appendleft(u)
+                        continue
+                    e = WorkerDiedError(
+                        f"{_heap_name(unit)} killed its worker process {n} times"
+                        f" ({', '.join(deaths[u])}); its episodes are given up"
+                    )
+                    notify(f"bench: {e}")
+                    yield from _lost(unit, f"worker failed: {type(e).__name__}: {e}")
         finally:
-            for fut in pending:
-                fut.cancel()
+            for w in pool:
+                w.stop()
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
@@ -378,6 +538,121 @@ def _ray_results(
             ray.shutdown()
 
 
+# -- what a resume must match ---------------------------------------------------------------
+def tree_digest(tree: Any) -> str:
+    """sha256 (first 16 hex digits) of a loaded tree's file and of every subtree file it
+    includes: the ``tree_sha256`` of its records. An edit of any of them (a comment too)
+    makes a resume of those records refuse to run."""
+    main = Path(tree.path).resolve()
+    files = {main}
+    for b in tree.root.iterate():
+        loc = getattr(b, "bt_source", None)
+        name = getattr(loc, "file", None)
+        if name and Path(name).is_file():
+            files.add(Path(name).resolve())
+    h = hashlib.sha256()
+    for f in [main, *sorted(files - {main})]:
+        h.update(f.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def _show(value: Any) -> str:
+    return value if isinstance(value, str) and value else json.dumps(value)
+
+
+def _options_text(options: dict) -> str:
+    """Backend options as the flags that give them: ``--perception image --split test``."""
+    if not options:
+        return "the default backend options (ground-truth perception, all models)"
+    return " ".join(f"--{k} {_show(v)}" for k, v in sorted(options.items()))
+
+
+def _effective(options: dict) -> dict:
+    """The options in effect: ``--split all`` is the same bench as no --split."""
+    return {**BACKEND_DEFAULTS, **options}
+
+
+def _differences(there: dict, now: dict) -> tuple[str, str]:
+    """``k=v`` lists of the entries that differ, as the records have them and as now."""
+    keys = [k for k in sorted(set(there) | set(now)) if there.get(k, ...) != now.get(k, ...)]
+
+    def side(d: dict) -> str:
+        return ", ".join(f"{k}={_show(d[k])}" if k in d else f"no {k}" for k in keys)
+
+    return side(there), side(now)
+
+
+def _not_recorded(where: str, tree_file: str, what: str) -> UsageError:
+    return UsageError(
+        f"{where}: {tree_file}: this record does not say which {what} it ran with (an older"
+        " bt_search wrote it), so a resume cannot be checked against it: use another --out"
+    )
+
+
+def check_resume(
+    scan: ResultsScan,
+    expected: dict[str, dict],
+    backend_options: dict,
+    models: dict | None,
+) -> None:
+    """Refuse (UsageError, one line naming the record's line and the difference) a
+    resume whose settings differ from the finished records already in the file.
+
+    ``expected``: per tree file of this command, its ``tree_sha256``, ``params`` (as
+    JSON), ``supervisor`` and ``asks`` (whether it has human_select); those are compared
+    with that tree's records. ``backend_options`` and ``models`` (checkpoint digests,
+    None unless perception is image) hold for the whole directory: every record there
+    must have them. Error lines are not compared (a resume replaces them).
+    """
+    for rec, line in zip(scan.records, scan.lines, strict=True):
+        if "error" in rec:
+            continue
+        where, tree_file = scan.where(line), rec["tree_file"]
+        exp = expected.get(tree_file)
+        if exp is not None:
+            if "tree_sha256" not in rec:
+                raise _not_recorded(where, tree_file, "version of the tree file")
+            if rec["tree_sha256"] != exp["tree_sha256"]:
+                raise UsageError(
+                    f"{where}: {tree_file} has changed since its records there were made (tree"
+                    f" sha256 {rec['tree_sha256']} there, {exp['tree_sha256']} now): restore"
+                    " it, or use another --out"
+                )
+            if "params" not in rec:
+                raise _not_recorded(where, tree_file, "params")
+            if rec["params"] != exp["params"]:
+                there, now = _differences(rec["params"], exp["params"])
+                raise UsageError(
+                    f"{where}: {tree_file} ran there with {there}; this command gives {now}:"
+                    " give the same --set, or use another --out"
+                )
+            if "supervisor" not in rec and exp["asks"]:
+                raise _not_recorded(where, tree_file, "supervisor")
+            if rec.get("supervisor") != exp["supervisor"]:
+                there = rec.get("supervisor") or "no supervisor"
+                now = exp["supervisor"] or "no supervisor"
+                raise UsageError(
+                    f"{where}: {tree_file} ran there with --supervisor {there}; this command"
+                    f" gives {now}: give the same --supervisor, or use another --out"
+                )
+        options = rec.get("backend_options", {})
+        if _effective(options) != _effective(backend_options):
+            raise UsageError(
+                f"{where}: {tree_file} ran there with {_options_text(options)}; this command"
+                f" gives {_options_text(backend_options)}: use another --out"
+            )
+        if models is not None:
+            if "models" not in rec:
+                raise _not_recorded(where, tree_file, "checkpoints")
+            if rec["models"] != models:
+                there, now = _differences(rec["models"] or {}, models)
+                raise UsageError(
+                    f"{where}: {tree_file} ran there with other checkpoints ({there}; now"
+                    f" {now}): use another --out, or BT_SEARCH_MODELS=DIR with the ones there"
+                )
+
+
 def run_bench(
     trees: list[Path],
     heap_sources: Sequence[Any],
@@ -389,6 +664,7 @@ def run_bench(
     ray_address: str | None = None,
     backend_options: dict | None = None,
     supervisor: str | None = None,
+    skip_corrupt: bool = False,
 ) -> Path:
     """Run every tree on every heap into ``out_dir`` (results, report); returns ``out_dir``.
 
@@ -399,13 +675,16 @@ def run_bench(
     TreeError before any work starts. Episodes that raise are error lines, not exceptions:
     the caller reads them from the results (``bt-search bench`` then exits with status 1).
     ``backend_options``: keyword arguments of every worker's backend (``perception``,
-    ``split``); they are written into each record, and a results file made with other
-    options is refused. ``supervisor`` (``script:RULE``): a fresh scripted clicker answers
-    ``human_select`` in each episode; a tree with ``human_select`` needs one.
+    ``split``), written into each record. ``supervisor`` (``script:RULE``): a fresh
+    scripted clicker answers ``human_select`` in each episode of a tree that has it (and
+    such a tree needs one). A resume whose trees, params, supervisor, backend options or
+    checkpoints differ from the records there is a UsageError (:func:`check_resume`),
+    before anything runs or the file changes. A corrupt line in the results file is a
+    :class:`~bt_search.study.results.CorruptResultsError` error, the file untouched, unless
+    ``skip_corrupt``: then it is left out (and left in the file) and its episode runs again.
     """
     from tqdm import tqdm
 
-    from bt_search.errors import UsageError
     from bt_search.language.loader import load_tree
     from bt_search.language.params import parse_overrides
     from bt_search.study.report import write_report
@@ -430,28 +709,49 @@ def run_bench(
             scripted_supervisor(supervisor)
         except ValueError as e:
             raise UsageError(f"--supervisor: {e}") from None
+    expected: dict[str, dict] = {}
     for tree in trees:
-        root = load_tree(tree, parsed).root
-        asks = any(getattr(b, "leaf_name", None) == "human_select" for b in root.iterate())
+        loaded = load_tree(tree, parsed)
+        asks = any(getattr(b, "leaf_name", None) == "human_select" for b in loaded.root.iterate())
         if asks and supervisor is None:
             raise UsageError(f"{tree} has human_select: give --supervisor script:RULE")
+        expected[str(tree)] = {
+            "tree_sha256": tree_digest(loaded),
+            "params": json.loads(json.dumps(loaded.params)),  # as a record reads back
+            "supervisor": supervisor if asks else None,  # a tree that never asks has none
+            "asks": asks,
+        }
     sources = resolve_sources(heap_sources, seed)
+    backend_options = dict(backend_options or {})
+    models = None
+    if backend_options.get("perception") == "image":
+        from primitives.learned.checkpoint import digests
+
+        models = digests()
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / RESULTS
-    finished = read_results(results_path, repair=True)
-    backend_options = dict(backend_options or {})
-    for r in finished:
-        if "error" not in r and r.get("backend_options", {}) != backend_options:
-            raise UsageError(
-                f"{results_path} holds results made with backend options "
-                f"{r.get('backend_options', {})}, not {backend_options}: use another --out"
+    scan = scan_results(results_path)
+    if scan.corrupt and not skip_corrupt:
+        raise CorruptResultsError(scan.corrupt_message())
+    check_resume(scan, expected, backend_options, models)
+    for line, why in scan.corrupt:
+        _note(f"bench: skipping {scan.where(line)}: a corrupt line, {why} (it stays in the file)")
+    if scan.cut_tail is not None:
+        if not scan.cut_tail_whole:
+            _note(
+                f"bench: {scan.where(scan.cut_tail)}: dropped the last line, cut off mid-write"
+                " (a run stopped while writing it); its episode runs again"
             )
+        repair_tail(scan)
+    finished = scan.records
     done = {item_key(r) for r in finished if "error" not in r}
     items = work_items([str(t) for t in trees], sources)
     for it in items:
-        it["supervisor"] = supervisor  # who answers human_select (a spec: picklable)
+        # picklable: who answers human_select, and the tree file's digest for the record
+        it["supervisor"] = expected[it["tree_file"]]["supervisor"]
+        it["tree_sha256"] = expected[it["tree_file"]]["tree_sha256"]
     todo = [it for it in items if item_key(it) not in done]
     # episodes that raised last time run again; their error lines make way for the records
     retried = {item_key(r) for r in finished if "error" in r} & {item_key(it) for it in todo}
@@ -462,11 +762,6 @@ def run_bench(
     new_errors = 0
     if todo:
         units = work_units(todo)
-        stream = (
-            _ray_results(units, ray_address, workers, overrides, backend_options)
-            if ray_address
-            else _pool_results(units, workers, overrides, backend_options)
-        )
         bar = tqdm(
             total=len(items),
             initial=len(items) - len(todo),
@@ -475,7 +770,13 @@ def run_bench(
             disable=not progress,
             dynamic_ncols=True,
         )
-        with open(results_path, "a") as fh, bar:
+        stream = (
+            _ray_results(units, ray_address, workers, overrides, backend_options)
+            if ray_address
+            else _pool_results(units, workers, overrides, backend_options, notify=_bar_note(bar))
+        )
+        # closing: Ctrl-C while a record is being written stops the workers here and now
+        with contextlib.closing(stream), open(results_path, "a") as fh, bar:
             for rec in stream:
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()
@@ -486,8 +787,11 @@ def run_bench(
                 bar.update(1)
     wall_s = time.perf_counter() - t0
 
-    results, errors = split_results(read_results(results_path))
-    write_report(out_dir, results + errors, wall_s, workers, run_episodes=len(todo))
+    results, errors = split_results(read_results(results_path, skip_corrupt=skip_corrupt))
+    skipped = [line for line, _ in scan.corrupt]
+    write_report(
+        out_dir, results + errors, wall_s, workers, run_episodes=len(todo), skipped_lines=skipped
+    )
     if errors and progress:
         print(f"{len(errors)} episode(s) raised; see {out_dir}/summary.md:", file=sys.stderr)
         for e in errors[:10]:
@@ -495,3 +799,13 @@ def run_bench(
                 f"  {e['tree_file']} {e['heap_file']} #{e['index']}: {e['error']}", file=sys.stderr
             )
     return out_dir
+
+
+def _bar_note(bar: Any) -> Callable[[str], None]:
+    """A line on stderr that leaves the progress bar whole."""
+    return lambda text: bar.write(text, file=sys.stderr)
+
+
+def _note(text: str) -> None:
+    """Something the user should know that is not an error (stderr, one line)."""
+    print(text, file=sys.stderr)

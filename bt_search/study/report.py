@@ -3,8 +3,10 @@
 ``summarize`` groups results by (tree, heap size) into rows: reliability (success rate),
 efficiency (mean actions over successes ± standard error), action counts by primitive,
 failure modes, per-primitive success of attempts and mean reward per action.
-``write_report`` writes ``summary.json``, ``summary.md`` (Table I/II layout, with the
-paper's Table I beside ours at N = 15), ``cumulative_success.png`` (Fig. 4B) and
+``tree_settings`` lists what each tree file ran with (its sha256, params, perception and
+other backend options, supervisor, checkpoints). ``write_report`` writes ``summary.json``,
+``summary.md`` (those settings, then the Table I/II layout, with the paper's Table I
+beside ours at N = 15), ``cumulative_success.png`` (Fig. 4B) and
 ``actions_vs_heap_size.png`` (Fig. 4A).
 """
 
@@ -105,6 +107,91 @@ def summarize(results: list[dict]) -> dict[str, Any]:
     return {"episodes": sum(r["episodes"] for r in rows), "rows": rows}
 
 
+BACKEND_DEFAULTS = {"perception": "ground_truth", "split": "all"}
+"""The simulated bin's options when a bench gives none."""
+
+
+def tree_settings(results: list[dict]) -> list[dict]:
+    """Per tree file (in the order of its first record), each distinct set of settings
+    its records ran with: ``tree``, ``tree_file``, ``tree_sha256``, ``params``,
+    ``perception`` (``ground_truth`` unless the backend options say otherwise),
+    ``split``, ``backend_options``, ``supervisor``, ``models`` (checkpoint digests, None
+    without learned perception) and ``episodes``. A bench makes one entry per tree file;
+    more than one means a file put together from several runs. Fields an older
+    bt_search did not record are None. Error lines are left out.
+    """
+    out: dict[tuple[str, str], dict] = {}
+    for r in results:
+        if "error" in r:
+            continue
+        found = {
+            "tree_sha256": r.get("tree_sha256"),
+            "params": r.get("params"),
+            "backend_options": r.get("backend_options", {}),
+            "supervisor": r.get("supervisor"),
+            "models": r.get("models"),
+        }
+        # --split all is no other bench than no --split: group on the options in effect
+        same = {**found, "backend_options": {**BACKEND_DEFAULTS, **found["backend_options"]}}
+        key = (r["tree_file"], json.dumps(same, sort_keys=True))
+        entry = out.get(key)
+        if entry is None:
+            options = found["backend_options"]
+            entry = out[key] = {
+                "tree": r.get("tree"),
+                "tree_file": r["tree_file"],
+                **found,
+                "perception": options.get("perception", BACKEND_DEFAULTS["perception"]),
+                "split": options.get("split", BACKEND_DEFAULTS["split"]),
+                "episodes": 0,
+            }
+        entry["episodes"] += 1
+    return list(out.values())
+
+
+def _show(value: Any) -> str:
+    return value if isinstance(value, str) and value else json.dumps(value)
+
+
+def _settings_markdown(settings: list[dict]) -> list[str]:
+    lines = [
+        "## Trees and settings",
+        "",
+        "What each tree ran with; a resume into this directory must run the same"
+        " (see docs/formats.md, Resuming).",
+        "",
+        "| policy | tree file | tree sha256 | params | perception | supervisor | models"
+        " | episodes |",
+        "|---|---|---|---|---|---|---|---:|",
+    ]
+    for e in settings:
+        params = (
+            "not recorded"
+            if e["params"] is None
+            else (", ".join(f"{k}={_show(v)}" for k, v in e["params"].items()) or "–")
+        )
+        perception = e["perception"]
+        extra = {k: v for k, v in e["backend_options"].items() if k != "perception"}
+        if extra:
+            shown = ", ".join(f"{k} {_show(v)}" for k, v in sorted(extra.items()))
+            perception += f" ({shown})"
+        models = "–" if not e["models"] else ", ".join(f"{k} `{v}`" for k, v in e["models"].items())
+        sha = "not recorded" if e["tree_sha256"] is None else f"`{e['tree_sha256']}`"
+        lines.append(
+            f"| {e['tree']} | `{e['tree_file']}` | {sha} | {params} | {perception} |"
+            f" {e['supervisor'] or '–'} | {models} | {e['episodes']} |"
+        )
+    files = [e["tree_file"] for e in settings]
+    for f in dict.fromkeys(files):
+        if files.count(f) > 1:
+            lines += [
+                "",
+                f"**`{f}` has records made with {files.count(f)} different settings; the"
+                " tables below count them together.**",
+            ]
+    return lines + [""]
+
+
 def _prim_order(p: str) -> tuple[int, str]:
     return (PRIMITIVES.index(p) if p in PRIMITIVES else len(PRIMITIVES), p)
 
@@ -120,6 +207,8 @@ def _markdown(
     wall_s: float | None,
     workers: int | None,
     run_episodes: int | None = None,
+    settings: list[dict] | None = None,
+    skipped_lines: list[int] | None = None,
 ) -> str:
     rows = summary["rows"]
     lines = ["# Benchmark summary", ""]
@@ -133,7 +222,14 @@ def _markdown(
         info += f" on {workers} worker{'s' if workers != 1 else ''}"
     if errors:
         info += f"; {len(errors)} episode(s) raised (not counted)"
+    if skipped_lines:
+        info += (
+            f"; {len(skipped_lines)} corrupt line(s) of results.jsonl skipped (--skip-corrupt):"
+            f" line {', '.join(str(n) for n in skipped_lines)}"
+        )
     lines += [info + ".", ""]
+    if settings:
+        lines += _settings_markdown(settings)
     lines += [
         "## Reliability and efficiency (Table I)",
         "",
@@ -312,10 +408,13 @@ def write_report(
     wall_s: float | None,
     workers: int | None,
     run_episodes: int | None = None,
+    skipped_lines: list[int] | None = None,
 ) -> Path:
     """Write summary.json, summary.md and the two figures into ``out_dir``; returns summary.md.
 
     ``results`` may include error lines (``"error"`` key): they are not counted, only listed.
+    ``skipped_lines``: line numbers of corrupt lines of results.jsonl left out (both
+    summaries name them).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -324,18 +423,21 @@ def write_report(
     summary = summarize(good)
     memory = worker_memory(results)
     sp = speed(good)
+    settings = tree_settings(good)
     doc = {
         "episodes": summary["episodes"],
+        "trees": settings,
         "speed": sp,
         "errors": len(errors),
         "worker_memory_mb": memory,
         "wall_s": None if wall_s is None else round(wall_s, 3),
         "workers": workers,
+        "skipped_lines": list(skipped_lines or []),
         "rows": summary["rows"],
     }
     (out_dir / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     md = out_dir / "summary.md"
-    text = _markdown(summary, errors, wall_s, workers, run_episodes)
+    text = _markdown(summary, errors, wall_s, workers, run_episodes, settings, skipped_lines)
     if memory:
         lines = [
             f"- worker {w}: {m['first']:.0f} MB -> {m['last']:.0f} MB, {m['episodes']} episodes"
@@ -351,14 +453,29 @@ def write_report(
     return md
 
 
-def rebuild_report(out_dir: Path) -> Path:
-    """Rebuild the report from ``out_dir/results.jsonl`` alone (wall time and workers unknown)."""
-    from bt_search.study.results import RESULTS, read_results, split_results
+def rebuild_report(out_dir: Path, skip_corrupt: bool = False) -> Path:
+    """Rebuild the report from ``out_dir/results.jsonl`` alone (wall time and workers
+    unknown). A corrupt line is a ``CorruptResultsError`` (the file untouched) unless
+    ``skip_corrupt``: then it is left out, said on stderr and named in the summaries."""
+    import sys
+
+    from bt_search.study.results import (
+        RESULTS,
+        CorruptResultsError,
+        scan_results,
+        split_results,
+    )
 
     path = Path(out_dir) / RESULTS
     if not path.exists():
         from bt_search.errors import UsageError
 
         raise UsageError(f"{path}: no such file (run `bt-search bench ... --out {out_dir}` first)")
-    results, errors = split_results(read_results(path))
-    return write_report(Path(out_dir), results + errors, None, None)
+    scan = scan_results(path)
+    if scan.corrupt and not skip_corrupt:
+        raise CorruptResultsError(scan.corrupt_message())
+    for line, why in scan.corrupt:
+        print(f"bench: skipping {scan.where(line)}: a corrupt line, {why}", file=sys.stderr)
+    results, errors = split_results(scan.records)
+    skipped = [line for line, _ in scan.corrupt]
+    return write_report(Path(out_dir), results + errors, None, None, skipped_lines=skipped)
