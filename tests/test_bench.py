@@ -114,6 +114,15 @@ def test_speed_known_answers() -> None:
     assert speed([_ep("t", 5, True, [])]) is None  # no timings: no speed section
 
 
+def test_speed_shows_a_backends_own_timer() -> None:
+    """A robot's motion time is a part of its own, not the workers' overhead."""
+    timing = {"total": 1.0, "reset": 0.1, "motion": 0.6, "planning": 0.1, "tree": 0.1}
+    sp = speed([{**_ep("t", 5, True, []), "wall_s": 1.0, "timing": timing}])
+    assert sp["split"]["motion"] == pytest.approx(0.6, abs=1e-3)
+    assert sp["split"]["overhead"] == pytest.approx(0.1, abs=1e-3)
+    assert "total" not in sp["split"]
+
+
 def test_two_workers_write_everything(bench_run: Path) -> None:
     lines = _lines(bench_run)
     assert len(lines) == 4

@@ -355,7 +355,8 @@ def speed(results: list[dict]) -> dict[str, Any] | None:
 
     ``episode_s`` sums the episodes' wall times, ``heap_s`` the generation time of the
     heaps the bench generated (``heaps_generated`` of them); ``split`` is the share of
-    worker time per part (SPLIT, ``heap generation``, ``overhead``); ``episodes_per_core_s``
+    worker time per part (SPLIT, then any other timer the records have, such as a robot
+    backend's ``motion``; ``heap generation``, ``overhead``); ``episodes_per_core_s``
     is episodes per second of one worker (one worker per core), heap generation included.
     """
     timed = [r for r in results if "error" not in r and r.get("wall_s") is not None]
@@ -364,7 +365,9 @@ def speed(results: list[dict]) -> dict[str, Any] | None:
     episode_s = sum(float(r["wall_s"]) for r in timed)
     heaps = [float(r["heap_s"]) for r in timed if r.get("heap_s") is not None]
     heap_s = sum(heaps)
-    parts = {k: sum(float(r.get("timing", {}).get(k, 0.0)) for r in timed) for k in SPLIT}
+    keys = list(SPLIT)  # then a backend's own timers (a robot's ``motion``), as recorded
+    keys += sorted({k for r in timed for k in r.get("timing", {}) if k not in SPLIT} - {"total"})
+    parts = {k: sum(float(r.get("timing", {}).get(k, 0.0)) for r in timed) for k in keys}
     parts["overhead"] = max(0.0, episode_s - sum(parts.values()))
     worker_s = episode_s + heap_s
     if heaps:
