@@ -128,7 +128,7 @@ def _capture(vc, folder, n):
     return f
 
 
-def test_replay_camera_and_dry_run_print_every_plan_and_move_nothing(vc, tmp_path, capsys):
+def test_replay_camera_and_a_dry_run_of_two_timesteps_move_nothing(vc, tmp_path, capsys):
     last = _capture(vc, tmp_path / "cap", 3)
     sensor = ReplaySensor(tmp_path / "cap")
     frames = [sensor.read() for _ in range(3)]
@@ -139,14 +139,15 @@ def test_replay_camera_and_dry_run_print_every_plan_and_move_nothing(vc, tmp_pat
     n_log = len(vc.truth.log)
     rc = main(
         [
-            "run", str(TREES / "yumi_push.yaml"), "--backend", "yumi", "--dry-run",
+            "run", str(TREES / "yumi_push.yaml"), "--backend", "yumi", "--dry-run", "2",
             "--camera", f"replay:{tmp_path / 'cap'}", "--heap-size", "6",
         ]
     )  # fmt: skip
     cap = capsys.readouterr()
     assert rc == 0
-    assert cap.err.count("dry run: push on object") == 2
+    assert cap.err.count("dry run, plan ") == 2 and "dry run, plan 2 of 2: push on" in cap.err
     assert "  4. push                 2 " in cap.err  # the plan's requests, as they would be sent
+    assert cap.out.strip().endswith("nothing was sent to the controller, nothing moved")
     assert len(vc.truth.log) == n_log  # nothing reached the controller
 
 

@@ -119,7 +119,7 @@ def test_garbled_reply_and_the_result_records_how_the_episode_ended(tmp_path, ca
 
 def test_slow_reply_times_out(tmp_path, capsys):
     d = yaml.safe_load(VIRTUAL_CELL.read_text())
-    d["timeouts"] = {"connect": 1.0, "reply": 0.4, "motion_margin": 0.5}
+    d["timeouts"] = {"connect": 1.0, "reply": 0.4, "motion_margin": 0.5, "camera": 5.0}
     cell = tmp_path / "cell.yaml"
     cell.write_text(yaml.safe_dump(d))
     vc = _fault_vc(Fault("slow", 7), slow_s=1.5)

@@ -7,15 +7,22 @@ action (:mod:`backends.yumi.plans`), checks every pose and speed of the plan and
 named :class:`~backends.yumi.errors.UnsafeMotionError` before anything is sent, then runs
 the plan on a worker thread; ``poll`` gives None while it runs, the result when it is done,
 and raises the controller's named error if the link failed (after which nothing more is
-sent). With ``dry_run`` the plan is printed and nothing moves.
+sent). With ``dry_run`` N the first N plans are printed, nothing is sent to the
+controller, and the N-th plan ends the episode with :class:`~backends.yumi.errors.DryRunDone`.
 
 What a robot can know of an action: a grasp ``lifted`` when the arm still holds something
 (vacuum switch, jaws not closed) after the lift and over the drop bin, ``nothing`` when it
 held nothing after the lift, ``dropped`` when it lost it on the way, ``collision`` when
-motion supervision stopped the arm (it then retracts along its plan); a push ``moved``.
+motion supervision stopped the arm (it then retracts along its plan); a push ``moved``
+when the depth along its line changed (:mod:`backends.yumi.push_check`; the frame taken
+after the push is the next observation), else ``nothing``.
 ``status()`` cannot see the target: ``target_extracted`` stays False and ``target_in_bin``
 and ``objects_in_bin`` are None (unknown); the ``execute`` leaf then counts a grasp that
 lifted the mask the tree recognised as the target as the target extracted.
+
+``timers``: ``rendering`` (seconds reading the camera) and ``motion`` (seconds the tree's
+thread waited in ``poll`` for the arm), so that an episode's ``timing`` does not count
+the robot's motion as the tree's own time.
 """
 
 from __future__ import annotations
@@ -35,8 +42,9 @@ from backends.yumi import protocol
 from backends.yumi.camera import RGBDSensor, open_sensor
 from backends.yumi.client import YumiClient
 from backends.yumi.config import CellConfig, load_cell
-from backends.yumi.errors import CameraError, RefusedError, RobotError
+from backends.yumi.errors import CameraError, DryRunDone, RefusedError, RobotError
 from backends.yumi.plans import CheckHold, MotionPlan, Move, check_plan, plan_action
+from backends.yumi.push_check import changed_area
 from primitives.types import Action, Observation, TargetView
 
 DEFAULT_ROBOT = "127.0.0.1:5000"
@@ -112,7 +120,9 @@ class YumiBackend:
 
     ``robot``: ``HOST[:PORT]`` of the first arm's server; ``camera``: ``replay:DIR``,
     ``realsense`` or ``virtual:HOST:PORT``; ``cell``: a cell file (default the virtual
-    cell); ``log``: where dry-run plans and progress lines go (default stderr).
+    cell); ``dry_run``: 0 (move) or N (print the first N plans of an episode, send nothing,
+    end the episode after the N-th: ``True`` is 1); ``log``: where dry-run plans and
+    progress lines go (default stderr).
     """
 
     name = "yumi"
@@ -127,26 +137,27 @@ class YumiBackend:
         camera: str = "virtual:127.0.0.1:5002",
         cell: str | Path | CellConfig | None = None,
         target_images: str | Path | None = None,
-        dry_run: bool = False,
+        dry_run: int | bool = 0,
         log: Callable[[str], None] | None = None,
     ) -> None:
         self.cell = cell if isinstance(cell, CellConfig) else load_cell(cell)
         self.host, self.port = parse_robot(robot)
         self.camera_spec = camera
-        self.dry_run = dry_run
+        self.dry_run = int(dry_run)
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.target_views = load_target_views(target_images) if target_images else ()
-        self.timers: dict[str, float] = {"physics": 0.0, "rendering": 0.0}
+        self.timers: dict[str, float] = {"rendering": 0.0, "motion": 0.0}
         self.client: YumiClient | None = None
         self.sensor: RGBDSensor | None = None
         self.tcp: dict[str, np.ndarray] = {}
         self.plans: list[MotionPlan] = []
-        self.ended: str | None = None  # how the last episode ended, where a fault ended it
         self._worker: threading.Thread | None = None
         self._result: ActionResult | None = None
         self._error: BaseException | None = None
         self._cancel = threading.Event()
-        self._target_extracted = False
+        self._frame = None  # the last frame seen, while no action has run since
+        self._next_frame = None  # the frame that judged a push: the next observation
+        self._before = None  # a push's before-frame
 
     # ---- heaps ------------------------------------------------------------------------
 
@@ -163,10 +174,10 @@ class YumiBackend:
         """Connect (again) to the arms and the camera; the bin is as the operator left it."""
         self._join()
         self._result, self._error = None, None
-        self._target_extracted = False
-        self.ended = None
+        self.plans = []
+        self._frame = self._next_frame = self._before = None
         if self.sensor is None:
-            self.sensor = open_sensor(self.camera_spec, self.cell.timeouts.get("camera", 10.0))
+            self.sensor = open_sensor(self.camera_spec, self.cell.timeouts["camera"])
         if self.dry_run:
             self.tcp = {n: np.asarray(a.home, dtype=float) for n, a in self.cell.arms.items()}
             return
@@ -174,23 +185,20 @@ class YumiBackend:
             self.client = YumiClient(
                 self.host, self.port, self.cell.arms, self.cell.timeouts["connect"]
             )
-            try:
-                poses = self.client.connect(self.cell.timeouts["reply"])
-            except RobotError as e:
-                self.ended = type(e).__name__
-                raise
+            poses = self.client.connect(self.cell.timeouts["reply"])
             self.tcp = {n: np.asarray(v[:3], dtype=float) / 1000.0 for n, v in poses.items()}
 
-    def observe(self) -> Observation:
+    def _read(self):
         if self.sensor is None:
             raise RuntimeError("the backend is not connected: call reset first")
         t0 = time.perf_counter()
-        try:
-            frame = self.sensor.read()
-        except CameraError as e:
-            self.ended = type(e).__name__
-            raise
+        frame = self.sensor.read()
         self.timers["rendering"] += time.perf_counter() - t0
+        return frame
+
+    def observe(self) -> Observation:
+        frame, self._next_frame = self._next_frame or self._read(), None
+        self._frame = frame
         return Observation(
             rgb=frame.rgb,
             depth=frame.depth,
@@ -210,16 +218,17 @@ class YumiBackend:
     def start(self, action: Action) -> None:
         if self._worker is not None and self._worker.is_alive():
             raise RuntimeError("an action is still running")
-        try:
-            plan = self.plan(action)
-        except RobotError as e:
-            self.ended = type(e).__name__
-            raise
+        plan = self.plan(action)
         self.plans.append(plan)
         if self.dry_run:
-            self.log("dry run: " + plan.describe())
+            self.log(f"dry run, plan {len(self.plans)} of {self.dry_run}: " + plan.describe())
+            if len(self.plans) >= self.dry_run:
+                raise DryRunDone(self.plans)
             self._result = ActionResult(action, "nothing", message="dry run: nothing moved")
             return
+        if action.primitive == "push":  # the depth before it, to judge it by
+            self._before = self._frame or self._read()
+        self._frame = self._next_frame = None
         self._result, self._error = None, None
         self._cancel.clear()
         self._worker = threading.Thread(
@@ -229,7 +238,9 @@ class YumiBackend:
 
     def poll(self) -> ActionResult | None:
         if self._worker is not None:
+            t0 = time.perf_counter()
             self._worker.join(timeout=self.poll_wait)
+            self.timers["motion"] += time.perf_counter() - t0
             if self._worker.is_alive():
                 return None
             self._worker = None
@@ -237,16 +248,36 @@ class YumiBackend:
             error, self._error = self._error, None
             raise error
         r, self._result = self._result, None
+        if r is not None and r.outcome == "moved" and self._before is not None:
+            r = self._judge_push(r)
         return r
+
+    def _judge_push(self, r: ActionResult) -> ActionResult:
+        """``moved`` or ``nothing`` by the depth change along the push (the arm is home)."""
+        before, self._before = self._before, None
+        after = self._read()
+        self._next_frame = after
+        c = self.cell.push_check
+        a = r.action
+        area = changed_area(
+            before.depth, after.depth, after.K, self.cell.T_world_camera,
+            a.start, a.end, c["corridor"], c["depth_change"],
+        )  # fmt: skip
+        seen = f"the depth changed over {area * 1e4:.1f} cm² along the push"
+        if area >= c["min_area"]:
+            return dataclasses.replace(r, message=f"{r.message}; {seen}")
+        return dataclasses.replace(
+            r,
+            outcome="nothing",
+            message=f"{r.message}, but {seen} (less than {c['min_area'] * 1e4:g} cm²)",
+        )
 
     def cancel(self) -> None:
         """Send no further step of the running plan (the current one completes)."""
         self._cancel.set()
 
     def status(self) -> BackendStatus:
-        return BackendStatus(
-            target_extracted=self._target_extracted, target_in_bin=None, objects_in_bin=None
-        )
+        return BackendStatus(target_extracted=False, target_in_bin=None, objects_in_bin=None)
 
     def close(self) -> None:
         """Stop sending, close the links and the camera (idempotent)."""
@@ -285,7 +316,6 @@ class YumiBackend:
         try:
             self._result = self._execute(plan)
         except BaseException as e:  # handed to poll(), which raises it in the tree's thread
-            self.ended = type(e).__name__
             self._error = e
 
     def _execute(self, plan: MotionPlan) -> ActionResult:

@@ -109,7 +109,7 @@ class RealSenseSensor:  # pragma: no cover - needs the camera
             import pyrealsense2 as rs
         except ImportError:
             raise CameraError(
-                "realsense: pyrealsense2 is not installed (pip install pyrealsense2)"
+                "realsense: pyrealsense2 is not installed (pip install -e '.[realsense]')"
             ) from None
         self._rs = rs
         self.pipeline = rs.pipeline()

@@ -41,7 +41,6 @@ class ArmConfig:
 
 @dataclass(frozen=True)
 class CellConfig:
-    name: str
     T_robot_camera: np.ndarray
     T_robot_bin: np.ndarray
     bin: BinGeometry
@@ -58,6 +57,7 @@ class CellConfig:
     max_opening: float
     grip_force: float
     timeouts: dict[str, float]
+    push_check: dict[str, float]
     camera_size: tuple[int, int]
     source: str = ""
 
@@ -131,14 +131,13 @@ def load_cell(path: str | Path | None = None) -> CellConfig:
             )
         s, m = d["safety"], d["motion"]
         cell = CellConfig(
-            name=str(d.get("name", path.stem)),
             T_robot_camera=_matrix(cal["T_robot_camera"], "calibration.T_robot_camera"),
             T_robot_bin=_matrix(cal["T_robot_bin"], "calibration.T_robot_bin"),
             bin=BinGeometry(
                 center=(0.0, 0.0, 0.0),
                 inner_size=(float(b["inner_size"][0]), float(b["inner_size"][1])),
                 wall_height=float(b["wall_height"]),
-                wall_thickness=float(b.get("wall_thickness", 0.01)),
+                wall_thickness=float(b["wall_thickness"]),
             ),
             arms=arms,
             push_arm=str(d["push_arm"]),
@@ -153,6 +152,7 @@ def load_cell(path: str | Path | None = None) -> CellConfig:
             max_opening=float(d["gripper"]["max_opening"]),
             grip_force=float(d["gripper"]["grip_force"]),
             timeouts={k: float(v) for k, v in d["timeouts"].items()},
+            push_check={k: float(v) for k, v in d["push_check"].items()},
             camera_size=(int(d["camera"]["width"]), int(d["camera"]["height"])),
             source=src,
         )
@@ -167,9 +167,15 @@ def load_cell(path: str | Path | None = None) -> CellConfig:
     for key in ("travel", "approach", "push", "lift", "orientation", "max", "max_orientation"):
         if key not in cell.speeds:
             raise ConfigError(f"{src}: missing key 'speeds.{key}'")
-    for key in ("connect", "reply", "motion_margin"):
+    for key in ("pregrasp_height", "lift_above_rim", "push_above", "seal_wait"):
+        if key not in cell.motion:
+            raise ConfigError(f"{src}: missing key 'motion.{key}'")
+    for key in ("connect", "reply", "motion_margin", "camera"):
         if key not in cell.timeouts:
             raise ConfigError(f"{src}: missing key 'timeouts.{key}'")
+    for key in ("corridor", "depth_change", "min_area"):
+        if key not in cell.push_check:
+            raise ConfigError(f"{src}: missing key 'push_check.{key}'")
     return cell
 
 

@@ -83,11 +83,25 @@ class CameraError(RobotError):
     kind = "camera fault"
 
 
+class DryRunDone(Exception):  # noqa: N818  not an error: how a dry run ends
+    """A dry run has printed the plans it was asked for; nothing moved.
+
+    Raised by ``YumiBackend.start`` after its ``dry_run``-th plan, so the episode stops
+    there instead of replanning against a bin that nothing changed. ``plans`` are the
+    printed plans (``MotionPlan``), in order.
+    """
+
+    def __init__(self, plans: list) -> None:
+        super().__init__(f"dry run: {len(plans)} plan(s) printed; nothing moved")
+        self.plans = list(plans)
+
+
 __all__ = [
     "CameraError",
     "ConfigError",
     "ConnectionLostError",
     "ControllerError",
+    "DryRunDone",
     "RefusedError",
     "ReplyTimeoutError",
     "UnreachableError",

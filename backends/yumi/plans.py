@@ -227,14 +227,13 @@ def plan_action(action: Action, cell: CellConfig) -> MotionPlan:
     elif isinstance(action, SuctionGrasp):
         arm = cell.arm_for("suction")
         app = normalize(np.asarray(action.approach, dtype=float))
-        ref = np.array([1.0, 0.0, 0.0]) if abs(app[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        R = _rot_to_robot(cell, _tool_rotation(ref, app))
+        R = _rot_to_robot(cell, _tool_rotation(np.array([1.0, 0.0, 0.0]), app))
         p = np.asarray(action.point, dtype=float)
         b = _Builder(cell, arm, R)
         b.move(p - app * m["pregrasp_height"], "travel", "pre-grasp")
         b.move(p, "approach", "approach")
         b.add(Vacuum(True, "vacuum on"))
-        b.add(Wait(m.get("seal_wait", 0.2), "seal"))
+        b.add(Wait(m["seal_wait"], "seal"))
         b.move(np.array([p[0], p[1], rim + m["lift_above_rim"]]), "lift", "lift")
         b.add(CheckHold("nothing", "lifted?"))
         b.move(None, "travel", "over the drop bin", robot=arm.drop)
@@ -248,7 +247,7 @@ def plan_action(action: Action, cell: CellConfig) -> MotionPlan:
         e = np.asarray(action.end, dtype=float)
         d = e - s
         d[2] = 0.0
-        if np.linalg.norm(d) < 1e-6:
+        if np.linalg.norm(d) < 1e-6:  # no direction: close the jaws along the bin's x
             d = np.array([1.0, 0.0, 0.0])
         R = _symmetric_x(_rot_to_robot(cell, _tool_rotation(d, -up)))
         tip = up * TIP_DEPTH  # the push line is the fingertips'; the TCP is above them

@@ -21,15 +21,24 @@ The camera's frames go through the pybullet backend's sensor model (``noisy``: d
 noise and dropout, colour noise), as a real RGB-D sensor's would; ``target_views()`` are
 the target's reference images, which the command line writes as a lab's photographs.
 
+Each new client starts on the heap as it was built (``keep_bin=False``, the default): the
+first request of a connection that is a ``Ping`` (a client's handshake) rebuilds the heap,
+the arms and the camera's noise if anything was done since they were built, so a second
+``bt-search run`` against one virtual controller runs on the same bin as the first, as an
+operator would set the bin up again between runs. ``keep_bin=True`` keeps the bin as the
+last client left it (``log`` says which happened).
+
 Faults for tests (``faults``): ``die@N`` (the controller dies during its N-th move),
 ``garble@N`` (the N-th reply is garbage), ``slow@N`` (the N-th reply comes ``slow_s``
-late), ``camera-gone@N`` (the camera stops after N frames). N counts requests over both
+late), ``lose@N`` (the arm of the N-th request lets go of what it holds, where it is,
+before doing it), ``camera-gone@N`` (the camera stops after N frames). N counts requests over both
 arms (frames for the camera), from 1.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import random
 import socket
@@ -51,7 +60,7 @@ from primitives.types import ParallelJawGrasp, Push, SuctionGrasp
 
 MAX_SPEED = 0.25  # m/s and deg/s: the RAPID module's own caps (BTS_MAX_TCP, BTS_MAX_ORI)
 MAX_ROT_SPEED = 180.0
-FAULT_KINDS = ("die", "garble", "slow", "camera-gone")
+FAULT_KINDS = ("die", "garble", "slow", "lose", "camera-gone")
 
 
 @dataclass
@@ -112,8 +121,13 @@ class VirtualController:
         slow_s: float = 30.0,
         exit_on_die: bool = False,
         noisy: bool = True,
+        keep_bin: bool = False,
+        log=None,
     ) -> None:
         self.cell = cell or load_cell()
+        self.keep_bin = bool(keep_bin)
+        self.log = log or (lambda line: None)
+        self.seed = int(seed)
         self.time_scale = float(time_scale)
         self.faults = {f.kind: f for f in faults}
         self.slow_s = slow_s
@@ -129,7 +143,6 @@ class VirtualController:
                 "simulated camera is"
             )
         self.heap = self.sim.generate_heap(heap_size, seed)
-        self.rng = np.random.default_rng([int(seed), 0x7E1])
         self.truth = Truth(target=self.heap.target)
         self.lock = threading.Lock()  # pybullet and the cell state: one request at a time
         self.stopped = False
@@ -137,16 +150,39 @@ class VirtualController:
         self.requests = 0
         self.frames = 0
         self.arms: dict[str, _Arm] = {}
-        for name, a in self.cell.arms.items():
-            R = np.diag([1.0, -1.0, -1.0])  # tool pointing down
-            self.arms[name] = _Arm(a, np.asarray(a.home, dtype=float), R)
-            self.arms[name].visual = self._gripper_body(a.tool)
-            self._place(self.arms[name])
+        self._build()
         self._servers: list[socket.socket] = []
         self._conns: set[socket.socket] = set()
         self._threads: list[threading.Thread] = []
         self.base_port = int(port)
         self.ports: dict[str, int] = {}
+
+    def _build(self) -> None:
+        """The cell as it starts: the heap at rest, both arms at home with nothing held,
+        the execution and camera noise seeded afresh."""
+        self.sim.reset(self.heap)
+        self.rng = np.random.default_rng([self.seed, 0x7E1])
+        for name, a in self.cell.arms.items():
+            R = np.diag([1.0, -1.0, -1.0])  # tool pointing down
+            self.arms[name] = _Arm(a, np.asarray(a.home, dtype=float), R)
+            self.arms[name].visual = self._gripper_body(a.tool)
+            self._place(self.arms[name])
+        self.truth.target, self.truth.dropped, self.truth.out_of_bin = self.heap.target, [], []
+        self.pristine = True
+
+    def _new_client(self) -> None:
+        """A client's handshake: start it on the heap as built (unless ``keep_bin``)."""
+        if self.pristine:
+            return
+        if self.keep_bin:
+            line = "a new client: the bin is as the last client left it (keep_bin)"
+        else:
+            with self.lock:
+                self._build()
+            n = len(self.heap.models)
+            line = f"a new client: the bin is set up again (the heap of {n}, seed {self.seed})"
+        self.truth.log.append(line)
+        self.log(line)
 
     # ---- serving ----------------------------------------------------------------------
 
@@ -243,7 +279,11 @@ class VirtualController:
                 buf = b""
 
     def _serve_arm(self, conn: socket.socket, arm: str) -> None:
+        first = True
         for text in self._messages(conn, b"#"):
+            if first and text.split()[:1] == [str(protocol.PING).encode()]:
+                self._new_client()
+            first = False
             reply = self._answer(arm, text)
             if reply is None:
                 return
@@ -264,6 +304,13 @@ class VirtualController:
             time.sleep(0.2)  # mid-motion
             self._die()
             return None
+        if req.code not in (protocol.PING, protocol.STATE, protocol.GET_POSE, protocol.READ_HOLD):
+            self.pristine = False
+        held = self.arms[arm].held
+        if fault == "lose" and held is not None:
+            self.truth.log.append(f"fault lose: the {arm} arm loses object {held[0]}")
+            with self.lock:
+                self._release(self.arms[arm])
         status, payload = self._execute(arm, req)
         self.truth.log.append(f"{arm}: {req.name} -> {status} {payload}")
         if fault == "garble":
@@ -273,7 +320,7 @@ class VirtualController:
         return protocol.encode_reply(req.code, status, payload)
 
     def _fault_at(self, n: int) -> str | None:
-        for kind in ("die", "garble", "slow"):
+        for kind in ("die", "garble", "slow", "lose"):
             f = self.faults.get(kind)
             if f is not None and f.at == n:
                 return kind
@@ -450,13 +497,21 @@ class VirtualController:
         )
         if pushing:
             with self.lock:
-                cmd = Push(-1, tuple(start_w - tip), tuple(end_w - tip))  # type: ignore[arg-type]
-                real = rollouts.perturb(cmd, self.rng, self.sim.rollout_config)
-                result = rollouts.push(self.sim.world, real, self.sim.rollout_config, cmd)
-                self._note_removed(result.removed, None)
-            if result.outcome == "collision":
+                line = Push(-1, tuple(start_w - tip), tuple(end_w - tip))  # type: ignore[arg-type]
+                oid = self.sim.touched(line)  # the first object down the fingertips' line
+                if oid is None:
+                    result = None
+                else:
+                    cmd = dataclasses.replace(line, object_id=oid)
+                    real = rollouts.perturb(cmd, self.rng, self.sim.rollout_config)
+                    result = rollouts.push(self.sim.world, real, self.sim.rollout_config, cmd)
+                    self._note_removed(result.removed, None)
+            if result is None:
+                self.truth.log.append("push: nothing (no object along the line)")
+            elif result.outcome == "collision":
                 return protocol.COLLISION, f"motion supervision: {result.message}"
-            self.truth.log.append(f"push: {result.outcome} ({result.message})")
+            else:
+                self.truth.log.append(f"push: {result.outcome} ({result.message})")
         self._sleep(length / v)
         arm.position, arm.R = target, R
         with self.lock:

@@ -5,7 +5,6 @@
 # (x forward, z up, the frame RAPID's wobj0 uses); "world" is the bin's frame (origin at
 # the centre of the bin's inner floor, x along inner_size[0], z up): what the camera's
 # observations and the planners' actions are expressed in.
-name: virtual
 calibration:
   # camera pose in the robot frame (a hand-eye calibration's output); OpenCV axes
   T_robot_camera:
@@ -69,4 +68,8 @@ timeouts:                # s
   reply: 5.0             # for requests that do not move
   motion_margin: 3.0     # a move may take its distance / speed plus this
   camera: 10.0           # for a frame
+push_check:              # did a push move anything? the depth before and after it
+  corridor: 0.05         # m: look within this of the push line (its start to its end)
+  depth_change: 0.01     # m: a pixel changed if its depth did by more than this
+  min_area: 0.0002       # m^2 (2 cm^2): moved if at least this much surface changed
 camera: {width: 320, height: 240}

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from backends.yumi.errors import DryRunDone
 from bt_search.cli.common import (
     TREES_DIR,
     add_backend_options,
@@ -233,12 +234,22 @@ def dataset_heap(path: str | Path, index: int):
     return heaps[index]
 
 
-def _print_result(result, out: Path | None) -> None:
+TIMERS_SHOWN = ("physics", "rendering", "planning", "perception")
+
+
+def _print_result(result, out: Path | None, robot: bool = False) -> None:
+    """The result as lines a person reads. ``robot``: the bin is a real one (no heap was
+    generated, so no heap seed to show; the backend's own timers, such as ``motion``)."""
     counts = ", ".join(f"{v} {k}" for k, v in result.action_counts().items() if v)
     verdict = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
     vis = result.target_visible_fraction
+    where = (
+        f"the robot's bin ({result.heap_size} objects)"
+        if robot
+        else f"a {result.heap_size}-object heap (seed {result.seed})"
+    )
     print(
-        f"{result.tree} on a {result.heap_size}-object heap (seed {result.seed}): "
+        f"{result.tree} on {where}: "
         f"{verdict} in {result.n_actions} action{'' if result.n_actions == 1 else 's'}"
         + (f" ({counts})" if counts else "")
     )
@@ -253,10 +264,10 @@ def _print_result(result, out: Path | None) -> None:
     if not result.success:
         print(f"failed: {result.failure_message}")
     t = result.timing
-    print(
-        f"time {t['total']:.2f} s (physics {t['physics']:.2f}, rendering {t['rendering']:.2f}, "
-        f"planning {t['planning']:.2f}, perception {t['perception']:.2f}, tree {t['tree']:.3f})"
-    )
+    shown = [k for k in TIMERS_SHOWN if k in t and not (robot and k == "physics")]
+    shown += [k for k in t if k not in (*TIMERS_SHOWN, "total", "reset", "tree")]
+    parts = [f"{k} {t[k]:.2f}" for k in shown] + [f"tree {t['tree']:.3f}"]
+    print(f"time {t['total']:.2f} s ({', '.join(parts)})")
     if out is not None:
         print(f"pictures: {out}/before.png, {out}/after.png, {out}/episode.png, {out}/steps/")
 
@@ -278,29 +289,65 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError("--host is for the live page (--watch, --supervisor page)")
     heap_size = 15 if heap_size is None else heap_size
     seed = 0 if seed is None else seed
-    result, _ = run_one(
-        args.file,
-        heap_size,
-        seed,
-        args.set or [],
-        args.backend,
-        out,
-        trace=trace,
-        heap=heap,
-        heap_ref=heap_ref,
-        watch=args.watch,
-        port=args.port,
-        hold=args.watch_hold,
-        supervisor=args.supervisor,
-        host=args.host,
-        backend_options={**backend_options(args), **robot_options(args)},
-    )
+    robot = robot_options(args)
+    try:
+        result, _ = run_one(
+            args.file,
+            heap_size,
+            seed,
+            args.set or [],
+            args.backend,
+            out,
+            trace=trace,
+            heap=heap,
+            heap_ref=heap_ref,
+            watch=args.watch,
+            port=args.port,
+            hold=args.watch_hold,
+            supervisor=args.supervisor,
+            host=args.host,
+            backend_options={**backend_options(args), **robot},
+        )
+    except DryRunDone as done:
+        return _print_dry_run(args, done.plans, None)
+    if robot.get("dry_run"):
+        return _print_dry_run(args, [], result)
     if args.json:
         print(json.dumps({**result.to_json(), **provenance(backend_options(args))}))
     else:
-        _print_result(result, out)
+        _print_result(result, out, robot=bool(robot))
         if trace is not None:
             print(f"trace: {trace}/trace.jsonl, {trace}/images/")
+    return 0
+
+
+def _print_dry_run(args: argparse.Namespace, plans: list, result) -> int:
+    """How a dry run went: its plans (each was printed on stderr as it was made) and that
+    nothing moved; ``result`` is the episode if the tree ended before its last plan."""
+    made = [{"summary": p.describe().splitlines()[0], "requests": p.requests()} for p in plans]
+    if result is not None:  # the tree ended before planning all the timesteps asked for
+        made = [
+            {"summary": f"{s.primitive} on object {s.object} (q={s.quality:.2f})"}
+            for s in result.steps
+        ]
+        ended = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
+        why = f"the tree ended after {len(made)} plan(s): {ended}: {result.failure_message}"
+    else:
+        why = f"{len(made)} plan(s) printed, as asked"
+    if args.json:
+        record = {
+            "tree": str(args.file),
+            "backend": args.backend,
+            "dry_run": args.dry_run,
+            "plans": made,
+            "moved": False,
+            "message": why,
+        }
+        print(json.dumps(record))
+        return 0
+    for i, m in enumerate(made, 1):
+        print(f"  {i}. {m['summary']}")
+    print(f"dry run of {args.file}: {why}; nothing was sent to the controller, nothing moved")
     return 0
 
 

@@ -39,23 +39,30 @@ def add_robot_options(run: argparse.ArgumentParser) -> None:
         "--target-images", metavar="DIR", help="reference images of the target (*.png, *_mask.png)"
     )
     g.add_argument(
-        "--dry-run", action="store_true", help="print every action's motion plan; move nothing"
+        "--dry-run",
+        nargs="?",
+        const=1,
+        default=None,
+        type=int_arg("--dry-run", 1),
+        metavar="N",
+        help="print the motion plans of the first N timesteps (default 1) against the bin as "
+        "the camera sees it, send nothing to the controller, then stop (give FILE first)",
     )
 
 
 def robot_options(args: argparse.Namespace) -> dict:
     """The YumiBackend's keyword arguments from ``run``'s options (empty for other backends)."""
-    given = [k for k in ROBOT_OPTIONS if getattr(args, k, None) not in (None, False)]
+    given = [k for k in ROBOT_OPTIONS if getattr(args, k, None) is not None]
     if args.backend != "yumi":
         if given:
             flags = ", ".join("--" + k.replace("_", "-") for k in given)
             raise UsageError(f"{flags}: only with --backend yumi")
         return {}
-    if not args.dry_run and (args.robot is None or args.camera is None):
+    if args.dry_run is None and (args.robot is None or args.camera is None):
         raise UsageError("--backend yumi needs --robot HOST[:PORT] and --camera SPEC")
     opts: dict = {
         "camera": args.camera or "virtual:127.0.0.1:5002",
-        "dry_run": bool(args.dry_run),
+        "dry_run": args.dry_run or 0,
     }
     if args.robot is not None:
         opts["robot"] = args.robot
@@ -63,8 +70,10 @@ def robot_options(args: argparse.Namespace) -> dict:
         opts["cell"] = args.robot_config
     if args.target_images is not None:
         opts["target_images"] = args.target_images
-    if args.dry_run and args.camera is None:
+    if args.dry_run is not None and args.camera is None:
         raise UsageError("--dry-run still looks at the bin: give --camera SPEC")
+    if args.dry_run is not None and getattr(args, "out", None):
+        raise UsageError("--out: a dry run moves nothing and writes no result; leave --out out")
     return opts
 
 
@@ -126,6 +135,8 @@ def cmd_yumi_virtual(args: argparse.Namespace) -> int:
             faults=faults,
             exit_on_die=True,
             noisy=not args.exact_images,
+            keep_bin=args.keep_bin,
+            log=lambda line: print(f"yumi-virtual: {line}", file=sys.stderr, flush=True),
         )
     except ValueError as e:  # heap size, calibration
         raise UsageError(str(e)) from None
@@ -144,6 +155,15 @@ def cmd_yumi_virtual(args: argparse.Namespace) -> int:
         f"{n} {vc.cell.arms[n].task} :{p}" for n, p in vc.ports.items() if n != "camera"
     )
     print(f"yumi-virtual: arms {arms}; camera :{vc.ports['camera']}", file=sys.stderr)
+    print(
+        "yumi-virtual: "
+        + (
+            "the bin stays as each client leaves it (--keep-bin)"
+            if args.keep_bin
+            else "each new client starts on the heap afresh (--keep-bin keeps the last run's bin)"
+        ),
+        file=sys.stderr,
+    )
     if faults:
         print(
             f"yumi-virtual: injected faults: {', '.join(f'{f.kind}@{f.at}' for f in faults)}",
@@ -201,10 +221,15 @@ def add_yumi_commands(sub: argparse._SubParsersAction) -> None:
         help="serve exact renderings instead of frames through the sensor model",
     )
     v.add_argument(
+        "--keep-bin",
+        action="store_true",
+        help="a new client finds the bin as the last one left it (default: the heap afresh)",
+    )
+    v.add_argument(
         "--fault",
         action="append",
         metavar="KIND@N",
-        help="for tests: die@N, garble@N, slow@N (N-th request), camera-gone@N",
+        help="for tests: die@N, garble@N, slow@N, lose@N (N-th request), camera-gone@N",
     )
     v.set_defaults(func=cmd_yumi_virtual)
 
