@@ -148,14 +148,23 @@ def test_watch_text_prints_every_tick(tmp_path, capsys):
     t = load_trace(trace_dir)
     assert out.count("--- tick ") == len(t.ticks) == 5  # not a terminal: appended frames
     assert "\x1b[" not in out
-    last = out.split("--- tick ")[-1].splitlines()
-    assert last[0] == "5: SUCCESS"
-    statuses = t.ticks[-1]["nodes"]
-    for line, node in zip(last[1:], t.nodes, strict=False):  # pre-order, one node a line
-        assert node["name"] in line
-        st = statuses[node["id"]]["status"]
-        if st != NOT_TICKED:
-            assert f"[{st}]" in line, (line, st)
+    frames = out.split("--- tick ")[1:]
+    assert frames[-1].splitlines()[0] == "5: SUCCESS"
+    # every tick, every node: the status and message the trace (and so the pages) give,
+    # "not ticked" for a node that did not tick (issue 19: not py_trees' INVALID)
+    words = "|".join(["SUCCESS", "FAILURE", "RUNNING", "INVALID", NOT_TICKED])
+    line_re = re.compile(rf" \[({words})\](?: -- (.*))?$")
+    for frame, rec in zip(frames, t.ticks, strict=True):
+        lines = frame.rstrip("\n").splitlines()
+        assert lines[0] == f"{rec['tick']}: {rec['status']}"
+        if rec is not t.ticks[-1]:  # (after the last frame: the run's summary)
+            assert len(lines) == 1 + len(t.nodes)  # pre-order, one node a line
+        for line, node in zip(lines[1:], t.nodes, strict=False):
+            assert node["name"] in line
+            want = rec["nodes"][node["id"]]
+            got = line_re.search(line)
+            assert got and got.groups() == (want["status"], want["message"] or None), (line, want)
+    assert "[INVALID]" not in out and f"[{NOT_TICKED}]" in frames[-1]
     # the live server on that trace, in this process: 127.0.0.1 only, stops on exit
     with LiveServer(trace_dir) as server:
         assert server.address[0] == "127.0.0.1"
@@ -192,6 +201,23 @@ def test_watch_text_on_a_terminal_redraws():
     frames = stream.getvalue().split(TextWatch.CLEAR)
     assert frames[0] == "" and len(frames) == 3  # clear, then the whole tree, each tick
     assert frames[2].startswith("tick 2: SUCCESS\n") and "[SUCCESS]" in frames[2]
+    # a tree without a tick recorder: its first frame already says "not ticked", not
+    # py_trees' INVALID, for a node that never ticked
+    root = py_trees.composites.Selector("root", memory=False)
+    root.add_children([py_trees.behaviours.Success("first"), py_trees.behaviours.Failure("second")])
+    bt = py_trees.trees.BehaviourTree(root)
+    stream = io.StringIO()
+    watch = TextWatch(stream)
+    for _ in range(2):
+        bt.tick()
+        watch.on_tick(bt, root.status)
+    frames = stream.getvalue().split("--- ")[1:]
+    for frame in frames:
+        assert frame.rstrip("\n").splitlines()[1:] == [
+            'selector "root" [SUCCESS]',
+            '|-- Success "first" [SUCCESS] -- success',
+            f'`-- Failure "second" [{NOT_TICKED}]',
+        ], frame
 
 
 def _post(url: str, body: bytes) -> int:

@@ -41,8 +41,6 @@ def render_target_views(
     own = world is None
     w = world if world is not None else World(bin)
     views = []
-    if w.bodies:
-        w.clear()
     try:
         verts = np.asarray(model.mesh.vertices)
         for _ in range(k):

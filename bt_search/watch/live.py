@@ -7,7 +7,8 @@ as data URIs, the steps and, once the episode ended, its result and ``"done": tr
 The server only reads the trace folder that the episode's :class:`TraceWriter` writes
 (one flushed JSON line per tick), so the episode runs the same with or without it.
 
-:class:`TextWatch` is ``--watch text``: the tree with statuses, redrawn every tick.
+:class:`TextWatch` is ``--watch text``: the tree with each tick's statuses, in the
+pages' words (``not ticked`` for a node that did not tick).
 """
 
 from __future__ import annotations
@@ -22,9 +23,11 @@ from pathlib import Path
 from typing import Any, TextIO
 from urllib.parse import parse_qs, urlsplit
 
+import py_trees
+
 from bt_search.run.supervisor import Choice, Supervisor, object_in_region, parse_region
 from bt_search.watch.replay import replay_html, result_part, tick_entry
-from bt_search.watch.trace import TRACE_FILE, Trace
+from bt_search.watch.trace import NOT_TICKED, TRACE_FILE, TickRecorder, Trace, tick_statuses
 
 HOST = "127.0.0.1"
 POLL_MS = 250  # how often the page asks for new ticks
@@ -266,9 +269,16 @@ class LiveServer:
 
 
 class TextWatch:
-    """``--watch text``: after every tick, the tree with each node's status and message
-    (:func:`bt_search.language.render.ascii_tree`). On a terminal the screen is cleared
-    and redrawn; otherwise each tick's frame is appended."""
+    """``--watch text``: after every tick, the tree with each node's status and message,
+    one node a line, drawn as :func:`bt_search.language.render.ascii_tree` draws it.
+
+    The statuses are the trace's (:func:`bt_search.watch.trace.tick_statuses`): what each
+    node returned in this tick, and ``not ticked`` for a node that did not tick in it, the
+    words the replay and live pages use. They come from the run's
+    :class:`~bt_search.watch.trace.TickRecorder` among the tree's visitors (``bt-search
+    run`` always adds one); a tree without one gets this watch's own from its second tick
+    on, and its first frame calls every node py_trees left ``INVALID`` not ticked. On a
+    terminal the screen is cleared and redrawn; otherwise each tick's frame is appended."""
 
     CLEAR = "\x1b[H\x1b[2J"
 
@@ -278,10 +288,38 @@ class TextWatch:
         self.ticks = 0
 
     def on_tick(self, bt: Any, status: Any) -> None:
-        from bt_search.language.render import ascii_tree
-
         self.ticks += 1
-        head = f"tick {self.ticks}: {status.value}"
-        frame = f"{head}\n{ascii_tree(bt.root, show_status=True)}"
+        frame = f"tick {self.ticks}: {status.value}\n{status_tree(bt.root, self._statuses(bt))}"
         self.stream.write((self.CLEAR + frame) if self.tty else f"--- {frame}\n")
         self.stream.flush()
+
+    @staticmethod
+    def _statuses(bt: Any) -> dict[Any, tuple[str, str]]:
+        recorder = next((v for v in bt.visitors if isinstance(v, TickRecorder)), None)
+        if recorder is not None:
+            return tick_statuses(bt.root, recorder)
+        bt.visitors.append(TickRecorder())  # for the ticks after this one
+        # this tick's from py_trees: nothing had a status before the first tick
+        invalid = py_trees.common.Status.INVALID
+        return {
+            n.id: (NOT_TICKED, "") if n.status == invalid else (n.status.value, n.feedback_message)
+            for n in bt.root.iterate()
+        }
+
+
+def status_tree(root: Any, statuses: dict[Any, tuple[str, str]]) -> str:
+    """The tree as :func:`~bt_search.language.render.ascii_tree` draws it, each line
+    followed by `` [STATUS]`` and `` -- message`` from ``statuses`` (by py_trees uuid)."""
+    from bt_search.language.render import node_label
+
+    lines: list[str] = []
+
+    def walk(b: Any, prefix: str, branch: str) -> None:
+        st, msg = statuses.get(b.id, (NOT_TICKED, ""))
+        lines.append(f"{prefix}{branch}{node_label(b)} [{st}]" + (f" -- {msg}" if msg else ""))
+        child_prefix = prefix + {"": "", "|-- ": "|   "}.get(branch, "    ")
+        for i, child in enumerate(b.children):
+            walk(child, child_prefix, "`-- " if i == len(b.children) - 1 else "|-- ")
+
+    walk(root, "", "")
+    return "\n".join(lines) + "\n"

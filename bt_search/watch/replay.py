@@ -131,7 +131,10 @@ def replay_html(trace: Trace, live: dict | None = None) -> str:
     """The page as one string. ``live`` (the live view, :mod:`bt_search.watch.live`):
     ``{"url": ..., "interval_ms": ...}``, the JSON endpoint the page polls for new ticks."""
     data = page_data(trace) | ({"live": live} if live else {})
-    text = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
+    # in JSON "<" only occurs inside strings, where \u003c reads back as the same "<": so
+    # no string (a node's message, a tree's name) can end the script ("</script>") or
+    # turn its end into text ("<!--<script>")
+    text = json.dumps(data, separators=(",", ":")).replace("<", "\\u003c")
     what = "live view" if live else "episode replay"
     title = html.escape(f"{trace.header['tree']['name']}: {what}")
     return (

@@ -220,6 +220,15 @@ class TickRecorder(py_trees.visitors.VisitorBase):
         self._last_result = result
 
 
+def tick_statuses(root: Behaviour, recorder: TickRecorder) -> dict[Any, tuple[str, str]]:
+    """Each node's (status, message) in the tick ``recorder`` just saw, keyed by the
+    behaviour's py_trees uuid, in tree order: what the node returned when it ticked, or
+    :data:`NOT_TICKED` (no message) if it did not tick in this tick, whatever py_trees
+    last left it with. The trace, the replay and live pages and ``--watch text`` all
+    read the statuses from here, so they say the same words."""
+    return {n.id: recorder.ticked.get(n.id, (NOT_TICKED, "")) for n in root.iterate()}
+
+
 @dataclass
 class TraceWriter:
     """Writes ``out/trace.jsonl`` and ``out/images/`` for one episode.
@@ -341,12 +350,10 @@ class TraceWriter:
         self._ticks += 1
         rec = self.recorder
         nodes = {}
-        for node in bt.root.iterate():
-            nid = self.ids.get(node.id)
-            if nid is None:
-                continue
-            st, msg = rec.ticked.get(node.id, (NOT_TICKED, ""))
-            nodes[nid] = {"status": st, "message": msg}
+        for uuid, (st, msg) in tick_statuses(bt.root, rec).items():
+            nid = self.ids.get(uuid)
+            if nid is not None:
+                nodes[nid] = {"status": st, "message": msg}
         timers = self._timers()
         timing = {"tick_s": round(now - rec.t0, 6), "t_s": round(now - self._t_start, 6)}
         for k, v in timers.items():

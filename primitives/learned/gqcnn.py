@@ -72,7 +72,6 @@ def make_network(kind: str = "gqcnn-pj", width: int = 16, hidden: int = 128):
         def __init__(self) -> None:
             super().__init__()
             w = int(width)
-            self.kind = kind
             self.conv = nn.Sequential(
                 nn.Conv2d(1, w, 5, stride=2, padding=2),
                 nn.ReLU(),  # 16x16
@@ -599,11 +598,10 @@ class CEMSettings:
 class GQCNNPolicy:
     """A loaded GQ-CNN and its CEM policy (:meth:`plan`)."""
 
-    def __init__(self, net, kind: str, meta: dict | None = None, threads: int | None = None):
+    def __init__(self, net, kind: str, meta: dict | None = None) -> None:
         self.net = net
         self.kind = kind
         self.meta = dict(meta or {})
-        self.threads = threads
         self.pj_spec = ParallelJawSpec()
         self.suction_spec = SuctionSpec()
         self.cem = CEMSettings()

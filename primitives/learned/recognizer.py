@@ -260,8 +260,12 @@ def combine_views(pair: np.ndarray, rule: str) -> np.ndarray:
 
 
 def load_recognizer(path: str | Path) -> Recognizer:
-    """The recognizer in checkpoint ``path`` (CheckpointError if missing or corrupt)."""
-    from primitives.learned.checkpoint import build
+    """The recognizer in checkpoint ``path`` (CheckpointError if missing or corrupt, or
+    if it names a view rule this build does not know)."""
+    from primitives.learned.checkpoint import CheckpointError, build
 
     net, meta = build(path, "recognizer", make_network)
-    return Recognizer(net, meta)
+    try:
+        return Recognizer(net, meta)
+    except ValueError as e:
+        raise CheckpointError(f"{path}: {e}") from None

@@ -97,7 +97,6 @@ def make_network(width: int = 16):
         def __init__(self, width: int) -> None:
             super().__init__()
             w = width
-            self.config = {"width": w}
             self.full = nn.Sequential(nn.Conv2d(3, w // 2, 3, 1, 1), nn.ReLU(inplace=True))
             self.stem = block(3, w, 2)  # 1/2
             self.down1 = block(w, 2 * w, 2)  # 1/4
