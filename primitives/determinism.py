@@ -10,7 +10,8 @@ generic kernel changed 7 of 18 episodes and switching numpy to its baseline kern
 asks both libraries for the kernels every x86-64 machine runs: numpy's baseline only
 (``NPY_DISABLE_CPU_FEATURES``, added to whatever the environment already disables) and
 OpenBLAS's generic ``Prescott`` kernels on one thread; torch's ATen and oneDNN kernels at
-their baseline ISA too (``TORCH_PIN``). Set ``BT_SEARCH_NATIVE_CPU=1`` to
+their baseline ISA too, and the MKL inside torch (its matrix products: every linear layer,
+some convolutions) on its ``COMPATIBLE`` branch (``TORCH_PIN``). Set ``BT_SEARCH_NATIVE_CPU=1`` to
 skip the pin (faster numpy, results that may differ between machines; the stamp says
 ``pinned: false``). If numpy was imported before bt_search, the pin comes too late for
 that process: ``environment()`` then reports ``pinned: false`` too.
@@ -42,8 +43,19 @@ OPENBLAS_PINNED_NAMES = ("prescott", "katmai")
 ONE_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 # torch's own kernels: ATen's vectorised CPU code and oneDNN's convolutions pick an ISA per
 # CPU too (AVX-512, AVX2, ...), and their sums round differently; pinned, both run the
-# kernels every x86-64 CPU has (about 2x slower for the segmenter: 0.03 -> 0.07 s)
-TORCH_PIN = {"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41"}
+# kernels every x86-64 CPU has (about 2x slower for the segmenter: 0.03 -> 0.07 s). torch's
+# BLAS is MKL, linked in: it picks its code path by CPU vendor and ISA, not by the two
+# above (on an AMD EPYC, MKL's own choice, MKL_CBWR=AVX2 and MKL_CBWR=COMPATIBLE give
+# three different results for the recognizer's last layer). COMPATIBLE is the branch Intel
+# documents for the same results on Intel and other x86-64 CPUs, and it turns on MKL's
+# conditional numerical reproducibility (no dependence on memory alignment). Its cost, on
+# the loaded 2-core AMD machine: segmenter and recognizer as fast, a GQ-CNN batch of 400
+# grasps 5-15% slower (43 -> 49 ms for the jaws).
+TORCH_PIN = {
+    "ATEN_CPU_CAPABILITY": "default",
+    "ONEDNN_MAX_CPU_ISA": "SSE41",
+    "MKL_CBWR": "COMPATIBLE",
+}
 REPO = Path(__file__).resolve().parent.parent
 LOCK_FILE = REPO / "requirements.lock"
 VERSIONED = {
@@ -171,7 +183,10 @@ def is_pinned() -> bool:
 def unpin_torch_for_training() -> None:
     """Let torch use this CPU's fastest kernels in this process (call before torch is
     imported): training makes a checkpoint once, and the checkpoint is what reproduces;
-    inference stays pinned."""
+    inference stays pinned. It removes the ``TORCH_PIN`` variables that hold their pinned
+    value (ATen then runs this CPU's best capability, oneDNN its best ISA, MKL its own
+    branch) and leaves numpy and OpenBLAS pinned. With torch already imported it does nothing:
+    its libraries may have read their variables already."""
     if "torch" in sys.modules:
         return
     for k, v in TORCH_PIN.items():

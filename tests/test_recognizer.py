@@ -162,32 +162,55 @@ def test_crop_keeps_scale_and_masks_the_background():
     assert crop(big_rgb, big)[1].sum() > 3 * v.sum()  # apparent size is kept
 
 
-def test_tiny_training_lowers_the_loss(tmp_path):
-    d = rec.load_data(fake_data(tmp_path / "d"))
-    torch.manual_seed(0)
-    net = make_network(width=8, embed=16, hidden=32)
-    sampler = rec._Sampler(d, np.array([1, 2]), np.random.default_rng(0))
-    fixed = sampler.batch(3)
+def _fixed_loss_and_auc(net, batches) -> tuple[float, float]:
+    """Mean loss of ``batches``, each with its own fixed augmentation, without a step (the
+    network in training mode: batch statistics, so the same batch gives the same loss), and
+    the ROC AUC of their pair logits, same model against different models (the labels
+    straight from the batches, not from the loss)."""
     cpu = torch.device("cpu")
-
-    def fixed_loss() -> float:
+    total, logits, same = 0.0, [], []
+    for i, batch in enumerate(batches):
         g = torch.Generator()
-        g.manual_seed(0)
-        with torch.no_grad():  # batch statistics: the same batch gives the same loss
-            return float(rec._loss(net, fixed, g, cpu)[0])
+        g.manual_seed(1000 + i)
+        with torch.no_grad():
+            loss, pair_logits, _ = rec._loss(net, batch, g, cpu)
+        total += float(loss)
+        logits.append(pair_logits.numpy().ravel())
+        same.append((batch[2][:, None] == batch[5][None, :]).ravel())
+    p, y = np.concatenate(logits), np.concatenate(same)
+    auc = float((p[y][:, None] > p[~y][None, :]).mean())
+    return total / len(batches), auc
 
-    before = fixed_loss()
-    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
-    g = torch.Generator()
-    g.manual_seed(1)
-    net.train()
-    for _ in range(60):
-        loss = rec._loss(net, sampler.batch(3), g, cpu)[0]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    after = fixed_loss()
-    assert after < 0.8 * before
+
+def test_training_lowers_the_loss_by_a_wide_margin(tmp_path):
+    """``rec.fit`` (the loop ``bt-search train recognizer`` runs) lowers the loss on two
+    batches drawn before training and never trained on, and learns to tell the models
+    apart there, for each of three seeds.
+
+    A property with a margin, not one trajectory: on this CPU, 12 seeds pinned and 12 with
+    native ATen and oneDNN gave after / before loss ratios of 0.11-0.48 (the mean over
+    seeds 0-2: 0.16-0.18), 8 seeds AUCs of 0.996-1.0 (0.2-0.7 before); it passes under
+    every setting of ``benchmarks/cpu_variants.py``. Skipping the optimiser step or
+    shuffling the labels leaves the ratio near 1 (docs/perception.md, "Training on
+    another CPU")."""
+    d = rec.load_data(fake_data(tmp_path / "d"))
+    cpu = torch.device("cpu")
+    ratios, aucs = [], []
+    for seed in range(3):
+        torch.manual_seed(seed)
+        net = make_network(width=8, embed=16, hidden=32)
+        sampler = rec._Sampler(d, np.array([1, 2]), np.random.default_rng(seed))
+        held_out = [sampler.batch(6) for _ in range(2)]
+        before, _ = _fixed_loss_and_auc(net, held_out)
+        g = torch.Generator()
+        g.manual_seed(seed)
+        losses = rec.fit(net, sampler, g, cpu, steps=40, lr=1e-2, group=6)
+        assert len(losses) == 40 and all(np.isfinite(losses))
+        after, auc = _fixed_loss_and_auc(net, held_out)
+        ratios.append(after / before)
+        aucs.append(auc)
+    assert max(ratios) < 0.8 and float(np.mean(ratios)) < 0.5, ratios
+    assert min(aucs) > 0.9, aucs
 
 
 def test_checkpoint_round_trip(tmp_path, monkeypatch):

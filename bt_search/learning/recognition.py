@@ -52,6 +52,7 @@ import math
 import sys
 import time
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -450,6 +451,38 @@ def _loss(net, batch, gen, device):
     return pos + neg + hard, logits.detach(), same
 
 
+def fit(
+    net,
+    sampler: _Sampler,
+    gen,
+    device,
+    steps: int,
+    lr: float = LR,
+    group: int = GROUP,
+    on_step: Callable[[int, float], None] | None = None,
+) -> list[float]:
+    """Train ``net`` for ``steps`` batches of ``group`` models drawn by ``sampler``, with
+    augmentation from torch generator ``gen`` (AdamW, weight decay 1e-4, a one-cycle
+    schedule peaking at ``lr``); returns every step's loss. ``on_step(step, loss)`` is
+    called after each step. What ``bt-search train recognizer`` runs, in tests too."""
+    import torch
+
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
+    losses: list[float] = []
+    net.train()
+    for step in range(steps):
+        loss, _, _ = _loss(net, sampler.batch(group), gen, device)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        losses.append(float(loss.detach()))
+        if on_step is not None:
+            on_step(step, losses[-1])
+    return losses
+
+
 def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict:
     """Train the recognizer on data set ``data`` and write its checkpoint to ``out``."""
     import torch
@@ -471,20 +504,13 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     net = make_network(**CONFIG).to(dev)
     epochs = int(epochs or DEFAULT_EPOCHS)
     steps = epochs * STEPS_PER_EPOCH
-    opt = torch.optim.AdamW(net.parameters(), lr=LR, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=LR, total_steps=steps, pct_start=0.1)
     gen = torch.Generator(device=dev)
     gen.manual_seed(int(seed))
     history = []
     run_loss = None
-    net.train()
-    for step in range(steps):
-        loss, _, _ = _loss(net, sampler.batch(GROUP), gen, dev)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        value = float(loss.detach())
+
+    def on_step(step: int, value: float) -> None:
+        nonlocal run_loss
         run_loss = value if run_loss is None else 0.95 * run_loss + 0.05 * value
         if (step + 1) % STEPS_PER_EPOCH == 0:
             history.append(round(run_loss, 4))
@@ -492,6 +518,8 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
                 f"recognizer: epoch {len(history)}/{epochs} loss {run_loss:.4f} "
                 f"({time.perf_counter() - t0:.0f} s)"
             )
+
+    fit(net, sampler, gen, dev, steps, on_step=on_step)
     net.eval().cpu()
     train_seconds = time.perf_counter() - t0
     rule, bias, by_rule = calibrate(validate(Recognizer(net), d, val_scenes))

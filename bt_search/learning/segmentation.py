@@ -96,7 +96,17 @@ def loss_fn(torch, logits, y):
     return l_fg + l_edge + l_ce / w.sum()
 
 
-def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict:
+def train(
+    kind: str,
+    data: Path,
+    out: Path,
+    epochs: int | None,
+    device: str,
+    seed: int,
+    settings: dict | None = None,
+) -> dict:
+    """Train the segmenter on data set ``data``, writing its checkpoint to ``out`` after
+    every epoch; ``settings`` overrides :data:`DEFAULTS` (batch, lr, width)."""
     import torch
 
     from primitives.determinism import environment
@@ -109,7 +119,8 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     labels = arrays["labels"]
     y = np.stack([_targets(lab) for lab in labels])
     dev = ds.torch_setup(seed, device, threads=TRAIN_THREADS if device == "cpu" else None)
-    cfg = dict(DEFAULTS, epochs=epochs or DEFAULTS["epochs"])
+    cfg = {**DEFAULTS, **(settings or {})}
+    cfg["epochs"] = epochs or cfg["epochs"]
     net = make_network(cfg["width"]).to(dev)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=1e-4)
     n = len(x)
