@@ -10,7 +10,7 @@ on the pixel pybullet draws it on.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -206,7 +206,7 @@ def render_frame(
     camera: Camera,
     client: int,
     bodies: dict[int, int],
-    vertices_world: dict[int, np.ndarray],
+    vertices_world: dict[int, np.ndarray | Sequence[np.ndarray]],
     timers: dict[str, float] | None = None,
     render: Callable[[Camera], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
     amodal: bool = True,
@@ -217,8 +217,8 @@ def render_frame(
     (the world's composited rendering, :meth:`World.render`).
 
     Modal masks come from the segmentation buffer; amodal masks (only with ``amodal``;
-    see :func:`amodal_mask`) from the projected hull vertices (``vertices_world``,
-    object id -> (V,3)).
+    see :func:`amodal_mask`) from the projected solids (``vertices_world``, object id ->
+    (V,3) hull vertices, or a list of them: the convex parts of a concave solid).
     """
     t0 = time.perf_counter()
     rgb, depth, seg = render(camera) if render is not None else camera.render(client)
@@ -234,7 +234,18 @@ def render_frame(
     return Frame(rgb, depth, seg, modal, amodals)
 
 
-def amodal_mask(camera: Camera, vertices_world: np.ndarray, modal: np.ndarray) -> np.ndarray:
-    """An object's amodal mask: its projected hull united with its modal mask, so that
-    modal <= amodal holds pixel by pixel despite rasterisation differences at the edges."""
-    return camera.silhouette(vertices_world) | modal
+def amodal_mask(
+    camera: Camera, vertices_world: np.ndarray | Sequence[np.ndarray], modal: np.ndarray
+) -> np.ndarray:
+    """An object's amodal mask: its projected solid united with its modal mask, so that
+    modal <= amodal holds pixel by pixel despite rasterisation differences at the edges.
+
+    ``vertices_world``: a convex solid's vertices (V,3), or a sequence of them, the convex
+    parts of a concave solid, whose silhouette is the union of the parts' (a mug's handle
+    keeps its hole, a ring its middle)."""
+    if isinstance(vertices_world, np.ndarray):
+        return camera.silhouette(vertices_world) | modal
+    mask = modal.copy()
+    for part in vertices_world:
+        mask |= camera.silhouette(part)
+    return mask

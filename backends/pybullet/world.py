@@ -8,12 +8,17 @@ pybullet's deterministic pair ordering makes a replay from the same state bit-id
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import os
+import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pybullet as p
+from scipy.spatial import ConvexHull
 
 from backends.pybullet.camera import Camera
 from backends.pybullet.objects import ObjectModel
@@ -29,6 +34,35 @@ floor's underside)."""
 _BACKGROUNDS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 """(bin, camera key) -> raw rendering (rgba as 32-bit words, z-buffer, seg) of the empty bin;
 see render."""
+
+
+def parts_file(parts: tuple[np.ndarray, ...]) -> Path:
+    """An OBJ file holding ``parts`` (convex vertex arrays) as one object each, which
+    pybullet loads as a compound of their convex hulls (its ``createCollisionShapeArray``
+    takes no vertex lists). Named after the parts' bytes, in a per-user temporary folder,
+    written once (atomically) and reused; coordinates are written exactly (``repr``)."""
+    h = hashlib.sha256()
+    for v in parts:
+        h.update(np.ascontiguousarray(v, dtype=np.float64).tobytes())
+        h.update(b"|")
+    folder = Path(tempfile.gettempdir()) / f"bt_search-parts-{os.getuid()}"
+    path = folder / f"{h.hexdigest()[:32]}.obj"
+    if path.is_file():
+        return path
+    lines = []
+    n = 0
+    for i, v in enumerate(parts):
+        v = np.asarray(v, dtype=float)
+        lines.append(f"o part{i}")
+        lines.extend(f"v {x!r} {y!r} {z!r}" for x, y, z in v.tolist())
+        # every vertex on a face: pybullet builds each hull from the faces' vertices
+        lines.extend(f"f {a} {b} {c}" for a, b, c in (ConvexHull(v).simplices + n + 1).tolist())
+        n += len(v)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+    return path
 
 
 def _rgba_words(rgba: np.ndarray) -> np.ndarray:
@@ -226,7 +260,12 @@ class World:
         c = self.client
         cfg = self.physics
         hull, vis_verts, vis_idx, vis_normals = self._shape_lists(model)
-        col = p.createCollisionShape(p.GEOM_MESH, vertices=hull, physicsClientId=c)
+        if model.parts:  # a concave model: the compound of its convex parts
+            col = p.createCollisionShape(
+                p.GEOM_MESH, fileName=os.fspath(parts_file(model.parts)), physicsClientId=c
+            )
+        else:
+            col = p.createCollisionShape(p.GEOM_MESH, vertices=hull, physicsClientId=c)
         vis = p.createVisualShape(
             p.GEOM_MESH,
             vertices=vis_verts,
@@ -247,7 +286,7 @@ class World:
         p.changeDynamics(
             body,
             -1,
-            lateralFriction=cfg.object_friction,
+            lateralFriction=cfg.object_friction if model.friction is None else model.friction,
             rollingFriction=cfg.rolling_friction,
             spinningFriction=cfg.spinning_friction,
             linearDamping=cfg.linear_damping,
@@ -321,6 +360,13 @@ class World:
         T = self.pose_matrix(object_id)
         v = np.asarray(self.models[object_id].mesh.vertices)
         return v @ T[:3, :3].T + T[:3, 3]
+
+    def parts_world(self, object_id: int) -> list[np.ndarray]:
+        """The convex pieces (each (V,3), world frame, metres) of object ``object_id``'s
+        solid: its parts, or its hull's vertices for a convex model."""
+        T = self.pose_matrix(object_id)
+        R, t = T[:3, :3], T[:3, 3]
+        return [np.asarray(v) @ R.T + t for v in self.models[object_id].convex_parts]
 
     def in_bin(self, object_id: int) -> bool:
         """Whether the object's centre is inside the bin (BinGeometry.contains)."""

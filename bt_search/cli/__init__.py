@@ -19,6 +19,7 @@ from bt_search.cli.bench import add_bench_commands
 from bt_search.cli.common import EXIT_USAGE
 from bt_search.cli.heaps import add_heaps_commands
 from bt_search.cli.learning import add_learning_commands
+from bt_search.cli.objects import add_objects_commands
 from bt_search.cli.replay import add_replay_commands
 from bt_search.cli.run import add_run_commands
 from bt_search.cli.trees import add_tree_commands
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_commands(sub)
     add_replay_commands(sub)
     add_learning_commands(sub)
+    add_objects_commands(sub)
     add_yumi_commands(sub)
     return p
 
