@@ -121,11 +121,6 @@ def test_a_rings_amodal_mask_keeps_its_hole(objects, bin_backend):
     assert hull[v, u] and hull.sum() > amodal.sum() * 1.2
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="PybulletBackend._observe (backends/pybullet/backend.py) still projects a concave "
-    "model's hull for ObjectState.silhouette: it must pass world.parts_world(oid)",
-)
 def test_the_observations_amodal_mask_of_a_ring_keeps_its_hole(objects, bin_backend):
     b = bin_backend
     ring = objects.model("concave/ring_000")

@@ -290,7 +290,12 @@ class PybulletBackend:
                 model=w.models[oid].key,
                 pose=poses[oid],
                 modal=frame.modal[oid],
-                silhouette=partial(amodal_mask, self.camera, verts[oid], frame.modal[oid]),
+                silhouette=partial(
+                    amodal_mask,
+                    self.camera,
+                    w.parts_world(oid) if w.models[oid].parts else verts[oid],
+                    frame.modal[oid],
+                ),
                 mesh=w.models[oid].mesh,
                 mass=w.models[oid].mass,
             )

@@ -289,7 +289,10 @@ def finish_heap(
         camera,
         world.client,
         {oid: world.bodies[oid] for oid in ids},
-        {oid: world.vertices_world(oid) for oid in ids},
+        {
+            oid: world.parts_world(oid) if world.models[oid].parts else world.vertices_world(oid)
+            for oid in ids
+        },
         timers,
         render=world.render,
     )
