@@ -225,3 +225,33 @@ def test_real_random_urdfs_meshes_keep_their_concavity_and_rest_in_the_bin(tmp_p
         assert abs(heap.poses[0, 2] + lowest - b.bin.floor_z) < 0.003  # resting on the floor
     finally:
         b.close()
+
+
+def test_a_concave_episode_is_bit_identical_from_the_same_seed(objects, grasp_cache):
+    """Two backends, one heap and seed: the same actions (every float), outcomes and
+    resting poses; the compound shapes, their parts files and the lazily placed parts
+    keep nothing from one episode to the next."""
+    from conftest import TREES
+
+    from bt_search.language.loader import load_tree
+    from bt_search.run.episode import run_episode
+    from bt_search.run.planning import GraspPlanner
+
+    tree = load_tree(TREES / "largest_first_push.yaml")
+    runs = []
+    for _ in range(2):
+        b = PybulletBackend(object_set=objects)
+        try:
+            heap = b.generate_heap(10, seed=3)
+            r = run_episode(tree, b, heap, seed=5, planner=GraspPlanner(cache_dir=grasp_cache))
+            w = b.world
+            poses = np.array([np.r_[w.pose(o)[0], w.pose(o)[1]] for o in sorted(w.bodies)])
+            steps = [(repr(s.action), s.to_json()) for s in r.steps]
+            runs.append((heap, r.success, steps, poses))
+        finally:
+            b.close()
+    (h1, ok1, s1, p1), (h2, ok2, s2, p2) = runs
+    assert sum(bool(objects.model(k).parts) for k in h1.models) >= 3
+    assert len(s1) >= 2
+    assert h1 == h2 and ok1 == ok2 and s1 == s2
+    assert p1.shape == p2.shape and np.array_equal(p1.view(np.uint64), p2.view(np.uint64))

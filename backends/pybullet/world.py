@@ -11,7 +11,7 @@ import contextlib
 import hashlib
 import os
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,6 +65,33 @@ def parts_file(parts: tuple[np.ndarray, ...]) -> Path:
     return path
 
 
+class PlacedParts(Sequence[np.ndarray]):
+    """Convex parts (object frame) placed by rotation ``R`` (3,3) and translation ``t``
+    (3,): part i is ``parts[i] @ R.T + t`` (world frame, metres), all of them computed on
+    first access and kept (the same arithmetic as computing them at once: the same bits)."""
+
+    def __init__(self, parts: Sequence[np.ndarray], R: np.ndarray, t: np.ndarray) -> None:
+        self._parts = parts
+        self._R = R
+        self._t = t
+        self._placed: list[np.ndarray] | None = None
+
+    def _all(self) -> list[np.ndarray]:
+        if self._placed is None:
+            R, t = self._R, self._t
+            self._placed = [np.asarray(v) @ R.T + t for v in self._parts]
+        return self._placed
+
+    def __len__(self) -> int:
+        return len(self._parts)
+
+    def __getitem__(self, i: int) -> np.ndarray:  # type: ignore[override]  # ints, no slices
+        return self._all()[i]
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return iter(self._all())
+
+
 def _rgba_words(rgba: np.ndarray) -> np.ndarray:
     """(H,W) uint32 view of a C-contiguous (H,W,4) uint8 image: one word per pixel."""
     return rgba.view(np.uint32)[..., 0]
@@ -89,6 +116,24 @@ class PhysicsConfig:
     action, measured on 40 heaps of 20); speeds are read every ``rest_check_every``
     steps: reading 15 speeds costs ~0.05 ms against ~0.4 ms a step, so every 4 steps
     (rather than 8) stops a settle ~2 steps sooner on average for ~1% more time.
+
+    The concave set (pybullet compounds of at most 12 convex parts; 6.0 parts an object in
+    its heaps of 15) costs 1.65x the convex set's time a timestep in a heap at rest (0.41
+    against 0.25 ms) and ~1.7x in heap generation, and its episodes take 10.0 actions
+    against 6.9 (largest-first with pushing and random, 20 heaps of 15;
+    ``benchmarks/concave_speed.py``): they lift 6.5 other objects before the target
+    against 2.7. Tried on its episodes, on the same heaps, and left off, for none pays
+    without changing what an episode does: enabling Bullet's sleeping
+    (``activationState``) put none of 16 bodies resting apart on the floor to sleep in
+    4 s; forcing every body asleep before each action saved 10% a timestep but left the
+    heap frozen around the grasped object (4 of 12 episodes succeeded instead of 10, in
+    21 actions instead of 9); merging parts (``decomposition.merge_parts``) to at most 6
+    or 4 an object changed the outcomes (at most 4: 2 of 10 successes instead of 8) for
+    no saving a shared machine could measure; checking only the bodies the action moved
+    for rest would save 3 of 48 timesteps an action (6%); rigid bodies
+    (``useMaximalCoordinates``) cost 15% less a timestep, but pybullet cannot hold one by
+    a constraint to the world, as the gripper and the pusher hold theirs
+    (``rollouts._hold``).
     """
 
     timestep: float = 1.0 / 240.0
@@ -112,7 +157,9 @@ class World:
 
     Objects are addressed by their *object id* (their index in the heap); ``bodies`` maps
     object ids still in the world to pybullet body ids; ``sim_time`` counts simulated
-    seconds since the last :meth:`clear`.
+    seconds since the last :meth:`clear`. ``stats`` counts, since the world was made,
+    ``steps`` (every timestep), ``settles`` (calls of :meth:`settle`) and ``settle_steps``
+    (the timesteps they took): bookkeeping only, for benchmarks.
     """
 
     def __init__(
@@ -129,6 +176,7 @@ class World:
         self._shapes: dict[int, tuple[ObjectModel, tuple[list, list, list, list]]] = {}
         self.floor_body = -1
         self.sim_time = 0.0
+        self.stats: dict[str, int] = {"steps": 0, "settles": 0, "settle_steps": 0}
         self.clear()
 
     # ---- building -------------------------------------------------------------------------
@@ -361,12 +409,16 @@ class World:
         v = np.asarray(self.models[object_id].mesh.vertices)
         return v @ T[:3, :3].T + T[:3, 3]
 
-    def parts_world(self, object_id: int) -> list[np.ndarray]:
+    def parts_world(self, object_id: int) -> Sequence[np.ndarray]:
         """The convex pieces (each (V,3), world frame, metres) of object ``object_id``'s
-        solid: its parts, or its hull's vertices for a convex model."""
+        solid at its pose now: its parts, or its hull's vertices for a convex model.
+
+        The pose is read now; the pieces are moved into the world frame when first read
+        (:class:`PlacedParts`): an observation hands every object's parts to an amodal mask
+        that is rarely drawn, and moving them all at once took 1.2 ms of the 7.1 ms of an
+        observation of 15 concave-set objects (5.9 ms now; the convex set's is unchanged)."""
         T = self.pose_matrix(object_id)
-        R, t = T[:3, :3], T[:3, 3]
-        return [np.asarray(v) @ R.T + t for v in self.models[object_id].convex_parts]
+        return PlacedParts(self.models[object_id].convex_parts, T[:3, :3], T[:3, 3])
 
     def in_bin(self, object_id: int) -> bool:
         """Whether the object's centre is inside the bin (BinGeometry.contains)."""
@@ -437,6 +489,7 @@ class World:
         for _ in range(n):
             p.stepSimulation(physicsClientId=c)
         self.sim_time += n * self.physics.timestep
+        self.stats["steps"] += n
 
     def settle(
         self,
@@ -463,6 +516,8 @@ class World:
             lin, ang = self.max_speed(ids)
             if lin < lin_tol and ang < ang_tol:
                 break
+        self.stats["settles"] += 1
+        self.stats["settle_steps"] += steps
         return steps
 
     def __del__(self) -> None:
