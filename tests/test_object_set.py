@@ -107,3 +107,50 @@ def test_model_cache_gives_the_built_model_and_survives_a_corrupt_file(tmp_path)
         assert np.array_equal(a.mesh.faces, b.mesh.faces)
         assert (a.mass, a.inertia, a.color, a.split) == (b.mass, b.inertia, b.color, b.split)
     assert np.load(files[0])["key"].item() in keys  # and rewritten
+
+
+MODEL_SAMPLE = {
+    "convex": ("random_urdfs/000", "random_urdfs/042", "procedural/box_017", "procedural/pen_003"),
+    "concave": (
+        "concave/random_urdfs/042",
+        "concave/mug_001",
+        "concave/ring_000",
+        "concave/bowl_007",
+        "procedural/box_017",
+    ),
+}
+MODEL_SAMPLE_DIGEST = {
+    1: "ef3e6ccae125bf5b",
+}
+"""sha256 (16 hex digits) of the sample models of both built-in sets, per MODELS_VERSION."""
+
+
+def _models_digest() -> str:
+    import hashlib
+
+    from backends.pybullet.objects import ConcaveObjectSet
+
+    h = hashlib.sha256()
+    for name, cls in (("convex", ObjectSet), ("concave", ConcaveObjectSet)):
+        fresh = cls(cache_dir=None)  # built here, not read from a cache
+        for key in MODEL_SAMPLE[name]:
+            m = fresh.model(key)
+            h.update(key.encode())
+            for a in (m.mesh.vertices, *m.parts):
+                h.update(np.round(np.asarray(a, dtype=np.float64), 7).tobytes())
+            h.update(np.round([m.mass, *m.inertia, *m.color], 9).tobytes())
+    return h.hexdigest()[:16]
+
+
+def test_a_change_in_the_built_models_raises_the_models_version() -> None:
+    """The digest a heap file's stamp holds covers MODELS_VERSION, not the models
+    themselves (that would build all 2079): so a change in how models are built must raise
+    the version. This fails on such a change until MODELS_VERSION is raised and its sample
+    digest recorded here."""
+    from backends.pybullet.objects import MODELS_VERSION
+
+    got = _models_digest()
+    assert MODEL_SAMPLE_DIGEST.get(MODELS_VERSION) == got, (
+        f"the sample models changed (digest {got}): raise MODELS_VERSION in "
+        "backends/pybullet/objects.py and record the digest in MODEL_SAMPLE_DIGEST"
+    )

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +13,8 @@ import trimesh
 
 from backends.pybullet import decomposition as dec
 from backends.pybullet.objects import random_urdfs_dir
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _tube() -> trimesh.Trimesh:
@@ -42,6 +47,39 @@ def test_coacd_parts_are_deterministic_capped_and_keep_the_concavity():
     assert abs(vol / m.volume - 1.0) < 0.15
     assert vol < 0.85 * m.convex_hull.volume  # the tube's hole is not filled
     assert not dec.inside_parts(np.zeros((1, 3)), a)[0]  # nor its axis
+
+
+_TUBE_DIGEST = """
+import sys, zlib
+sys.path.insert(0, sys.argv[1])
+import primitives  # noqa: F401
+import numpy as np, trimesh
+from backends.pybullet import decomposition as dec
+m = trimesh.creation.annulus(r_min=0.02, r_max=0.03, height=0.03, sections=10)
+parts = dec.decompose(m.vertices, m.faces)
+print(len(parts), zlib.crc32(b"".join(np.ascontiguousarray(v).tobytes() for v in parts)))
+"""
+
+
+def test_coacd_parts_are_the_same_at_any_thread_count():
+    """CoACD runs OpenMP threads (the pin asks for one, but only where OMP_NUM_THREADS is
+    unset): a user's thread count must not change a model's parts."""
+    out = {}
+    for n in ("1", "4"):
+        env = {**os.environ, "OMP_NUM_THREADS": n}
+        r = subprocess.run(
+            [sys.executable, "-c", _TUBE_DIGEST, str(ROOT)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        out[n] = r.stdout.split()
+    m = _tube()
+    here = dec.decompose(m.vertices, m.faces)
+    assert int(out["1"][0]) == len(here) >= 2
+    assert out["1"] == out["4"]
 
 
 def test_a_union_of_convex_bodies_is_decomposed_into_those_bodies():

@@ -14,6 +14,7 @@ import difflib
 import time
 from collections.abc import Sequence
 from functools import partial
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -54,10 +55,24 @@ PERCEPTIONS = ("ground_truth", "image")
 Perception = Literal["ground_truth", "image"]
 
 
+def object_set_stamp(objects: ObjectSet) -> dict[str, str]:
+    """``{"name", "digest"}`` of ``objects`` (plus ``path`` for a user's set): what a heap
+    file records of the set it was drawn from. ``name`` is what ``--objects`` takes."""
+    source = getattr(objects, "source", None)
+    stamp = {"name": objects.name if source is None else str(source), "digest": objects.digest()}
+    if source is not None:
+        stamp["path"] = str(Path(source).resolve())
+    return stamp
+
+
 class PybulletBackend:
     """A simulated bin with an overhead RGB-D camera (see the package docstring).
 
-    ``object_set`` defaults to :meth:`ObjectSet.default`; ``bin`` the bin geometry;
+    ``object_set``: the set heaps are drawn from, an :class:`ObjectSet` or what
+    ``--objects`` takes (a set's name, or a folder, mesh file or manifest of the user's,
+    :func:`~backends.pybullet.user_objects.open_object_set`; a bad one is a ValueError
+    with one line naming the file); default the ``convex`` set (:meth:`ObjectSet.default`).
+    :meth:`object_set_stamp` names it, as heap files record it. ``bin`` the bin geometry;
     ``width`` x ``height`` the image size (pixels); ``split`` which models heaps are drawn
     from ("train", "test" or "all"). ``timers`` accumulates wall seconds spent in
     ``"physics"`` (building, stepping and querying the world) and ``"rendering"``.
@@ -73,7 +88,7 @@ class PybulletBackend:
 
     def __init__(
         self,
-        object_set: ObjectSet | None = None,
+        object_set: ObjectSet | str | None = None,
         bin: BinGeometry = DEFAULT_BIN,
         width: int = 320,
         height: int = 240,
@@ -94,6 +109,10 @@ class PybulletBackend:
         self._sensor_rng = np.random.default_rng(0)
         self._views: tuple = ()
         self._views_world: World | None = None  # the empty bin the views are rendered in
+        if isinstance(object_set, str):
+            from backends.pybullet.user_objects import open_object_set
+
+            object_set = open_object_set(object_set, bin=bin)
         self.object_set = object_set if object_set is not None else ObjectSet.default()
         self.object_set.keys(split)  # validates the split name
         self.bin = bin
@@ -108,6 +127,33 @@ class PybulletBackend:
         self._rng = np.random.default_rng(0)
         self._pending: ActionResult | None = None
         self._target_extracted = False
+
+    # ---- the object set ----------------------------------------------------------------
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """What loading the object set repaired (a user's mesh that was not watertight),
+        one line each, for the command line to show once."""
+        return tuple(getattr(self.object_set, "notes", ()))
+
+    @property
+    def object_set_spec(self) -> str | None:
+        """What ``object_set=`` (and ``--objects``) takes to make this set again in another
+        process: a built-in set's name, the absolute path of a user's folder or file; None
+        for a set made in Python that no name gives (a reduced ``ObjectSet(...)``)."""
+        from backends.pybullet.objects import OBJECT_SETS
+
+        source = getattr(self.object_set, "source", None)
+        if source is not None:
+            return str(Path(source).resolve())
+        named = OBJECT_SETS.get(self.object_set.name)
+        return self.object_set.name if named is not None and named() is self.object_set else None
+
+    def object_set_stamp(self) -> dict[str, str]:
+        """The stamp a heap file records of the set its heaps were drawn from:
+        ``{"name", "digest"}`` (``ObjectSet.digest``), and for a user's set the ``path``
+        it was loaded from (absolute; ``name`` is the path as given)."""
+        return object_set_stamp(self.object_set)
 
     # ---- heaps -------------------------------------------------------------------------
 

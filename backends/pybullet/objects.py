@@ -49,6 +49,11 @@ Split = Literal["train", "test"]
 SplitQuery = Literal["train", "test", "all"]
 
 OBJECT_SET_SEED = 20190520
+MODELS_VERSION = 1
+"""Raised whenever a change in this module or :mod:`decomposition` changes any built model:
+it is part of every built-in set's :meth:`ObjectSet.digest`, so heap files drawn before the
+change are refused instead of silently loading other solids (see ``tests/test_object_set.py``,
+which fails until it is raised)."""
 """Seed of every per-model random choice (size, density, colour) and of the split."""
 SPLIT_SEED = 1600
 TEST_FRACTION = 0.2
@@ -441,6 +446,29 @@ class ObjectSet:
         if key not in self._split:
             raise KeyError(f"unknown object model {key!r}")
         return key
+
+    def digest(self) -> str:
+        """16 hex digits naming this set's models, what a heap file's ``object_set`` stamp
+        records: the sha256 of the set's name, :data:`MODELS_VERSION` and its sorted keys
+        with their splits.
+
+        Cheap (no model is built: ~1 ms for the 2079 keys of the concave set, once per set
+        object) and the same on every machine with the same keys. It changes when the set's
+        models would: another list of keys (a ``per_family``, random_urdfs missing from
+        ``pybullet_data``) or another :data:`MODELS_VERSION`, which a change in how a model
+        is built must raise (``tests/test_object_set.py`` holds a digest of sample models
+        of each set, and fails on such a change until the version and that digest are
+        updated). A refactor that leaves every model as it was leaves committed heap files
+        valid.
+        """
+        if getattr(self, "_digest", None) is None:
+            import hashlib
+
+            h = hashlib.sha256(f"{self.name}\0{MODELS_VERSION}\0".encode())
+            for key in self._keys:
+                h.update(f"{key}\0{self._split[key]}\0".encode())
+            self._digest = h.hexdigest()[:16]
+        return self._digest
 
     def _raw_points(self, key: str, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
         """Raw points of model ``key`` and whether they still need a random size."""

@@ -1,11 +1,13 @@
 """``bt-search bench``: every tree on every heap, in parallel, with a report.
 
 bt-search bench TREE... (--heaps FILE... | --heap-size N... --count K) [--seed S]
+                [--objects SET] [--split SPLIT] [--perception P]
                 [--workers W] [--ray ADDRESS] [--set K=V ...] [--trace-first K]
                 [--supervisor script:RULE] [--skip-corrupt] --out DIR
 bt-search bench --report DIR [--skip-corrupt]   # rebuild the report from DIR/results.jsonl
 
-Rerunning the same command resumes (the settings must match the records there). A corrupt
+Heap files are run with the object set they were drawn from (``--objects`` must name it,
+if given). Rerunning the same command resumes (the settings must match the records there). A corrupt
 line in DIR/results.jsonl stops the command (exit 2, the line named, the file untouched);
 ``--skip-corrupt`` goes on without it.
 
@@ -19,7 +21,13 @@ import os
 import sys
 from pathlib import Path
 
-from bt_search.cli.common import add_backend_options, backend_options, int_arg, seed_arg
+from bt_search.cli.common import (
+    add_backend_options,
+    backend_options,
+    int_arg,
+    objects_for_heaps,
+    seed_arg,
+)
 from bt_search.errors import DatasetError, UsageError
 
 
@@ -58,6 +66,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
     sources = list(args.heaps) if args.heaps else [(n, args.count) for n in args.heap_size]
+    # heap files without --objects: the set they were drawn from
+    options = objects_for_heaps(args, list(args.heaps or []))
     try:
         out = run_bench(
             [Path(t) for t in args.trees],
@@ -68,7 +78,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             args.seed,
             progress=True,
             ray_address=args.ray,
-            backend_options=backend_options(args),
+            backend_options=options,
             supervisor=args.supervisor,
             skip_corrupt=args.skip_corrupt,
         )
@@ -78,7 +88,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(f"wrote {out}/results.jsonl, summary.json, summary.md, *.png")
     records = read_results(out / RESULTS, skip_corrupt=args.skip_corrupt)
     if args.trace_first:
-        trace_first(args, out, records)
+        trace_first(args, out, records, options)
     link_traces(out)
     errors = split_results(records)[1]
     if errors:  # run_bench listed them; the results file keeps every finished record
@@ -114,10 +124,14 @@ def _trace_items(args: argparse.Namespace, k: int) -> list[dict]:
     return items
 
 
-def trace_first(args: argparse.Namespace, out: Path, records: list[dict]) -> None:
+def trace_first(
+    args: argparse.Namespace, out: Path, records: list[dict], options: dict | None = None
+) -> None:
     """Rerun the first ``--trace-first`` episodes with a trace each, into
     ``OUT/traces/<tree>-<heap file stem>-<index>/``; an episode is a function of its tree
-    and heap, so the rerun is the bench's episode (a difference is reported)."""
+    and heap, so the rerun is the bench's episode (a difference is reported). ``options``:
+    the bench's backend options (default: the command line's)."""
+    options = backend_options(args) if options is None else options
     from bt_search.cli.run import dataset_heap, run_one
     from bt_search.study.results import item_key
 
@@ -139,7 +153,7 @@ def trace_first(args: argparse.Namespace, out: Path, records: list[dict]) -> Non
             trace=trace,
             heap=heap,
             heap_ref=ref,
-            backend_options=backend_options(args),
+            backend_options=options,
             supervisor=args.supervisor,
         )
         bench = by_key.get(item_key(item))
@@ -197,8 +211,8 @@ def add_bench_commands(sub: argparse._SubParsersAction) -> None:
         help="run every tree on every heap (parallel, resumable) and write a report",
         description="Run every TREE on every heap; results.jsonl, summary.md/json and figures "
         "go to --out DIR. Rerunning the same command resumes; a resume whose trees, --set, "
-        "--supervisor, backend options or checkpoints differ from the records there is "
-        "refused. --report DIR rebuilds the report from DIR/results.jsonl.",
+        "--supervisor, backend options, object set or checkpoints differ from the records "
+        "there is refused. --report DIR rebuilds the report from DIR/results.jsonl.",
     )
     b.add_argument("trees", nargs="*", metavar="TREE")
     b.add_argument("--heaps", nargs="+", metavar="FILE", help="heap dataset files")

@@ -3,19 +3,23 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from bt_search.errors import UsageError
+from bt_search.errors import DatasetError, UsageError
 
 __all__ = [
     "EXIT_USAGE",
     "TREES_DIR",
     "add_backend_options",
+    "add_objects_option",
     "backend_options",
     "heap_size_arg",
     "int_arg",
     "make_backend",
+    "objects_for_heaps",
     "seed_arg",
+    "with_objects",
 ]
 
 TREES_DIR = Path(__file__).resolve().parents[2] / "trees"
@@ -42,11 +46,16 @@ heap_size_arg = int_arg("heap size")  # its range is the backend's, checked with
 
 
 SPLITS = ("train", "test", "all")
+DEFAULT_OBJECTS = "convex"
+"""The object set when no ``--objects`` is given (``backends.pybullet.objects``'s default;
+named here so that every command need not import the backend to parse its flags)."""
 PERCEPTIONS = ("ground_truth", "image")
 
 
 def add_backend_options(q: argparse.ArgumentParser, perception: bool = True) -> None:
-    """``--split`` (and ``--perception``) for commands that make a simulated bin."""
+    """``--objects``, ``--split`` (and ``--perception``) for commands that make a simulated
+    bin."""
+    add_objects_option(q)
     q.add_argument(
         "--split",
         choices=SPLITS,
@@ -64,11 +73,63 @@ def add_backend_options(q: argparse.ArgumentParser, perception: bool = True) -> 
         )
 
 
+def add_objects_option(q: argparse.ArgumentParser) -> None:
+    """``--objects SET``: the object set heaps are drawn from (the backend's
+    ``object_set``)."""
+    q.add_argument(
+        "--objects",
+        default=None,
+        metavar="SET",
+        help="the object set heaps are drawn from: convex (the default; with heap files, the "
+        "set they name), concave, or a folder of meshes, a mesh file or a manifest of your "
+        "own (see docs/objects.md)",
+    )
+
+
 def backend_options(args: argparse.Namespace) -> dict:
-    """The backend keyword arguments that ``add_backend_options`` collected (given ones)."""
-    return {
+    """The backend keyword arguments that ``add_backend_options`` collected (given ones;
+    ``--objects`` as ``object_set``, left out for the default set, so that a record made
+    with ``--objects convex`` is the one made without it)."""
+    options = {
         k: getattr(args, k) for k in ("split", "perception") if getattr(args, k, None) is not None
     }
+    return with_objects(options, getattr(args, "objects", None))
+
+
+def with_objects(options: dict, spec: str | None) -> dict:
+    """``options`` with ``object_set=spec`` (none for None or the default set)."""
+    options = {k: v for k, v in options.items() if k != "object_set"}
+    if spec is not None and spec != DEFAULT_OBJECTS:
+        options["object_set"] = spec
+    return options
+
+
+def objects_for_heaps(args: argparse.Namespace, files: list[str]) -> dict:
+    """The backend options for running the heaps of heap ``files``: ``--objects`` where
+    it is given (a file drawn from another set is refused when its heaps are checked),
+    else the object set the files name (their ``object_set`` stamp; convex without one).
+    UsageError if the files name different sets, or a user's folder that is gone."""
+    from bt_search.study.datasets import drawn_from, objects_spec, read_header
+
+    explicit = getattr(args, "objects", None)
+    if explicit is not None or not files:
+        return backend_options(args)
+    found: dict[str, tuple[str, str]] = {}  # what --objects opens it -> (file, its name)
+    try:
+        for f in files:
+            meta = read_header(f)
+            found.setdefault(objects_spec(f, meta), (f, drawn_from(meta)["name"]))
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    if len(found) > 1:
+        (fa, na), (fb, nb) = list(found.values())[:2]
+        raise UsageError(
+            f"{fa} and {fb} were drawn from different object sets ({na!r}, {nb!r}): run them apart"
+        )
+    return with_objects(backend_options(args), next(iter(found)))
+
+
+_NOTED: set[str] = set()
 
 
 def make_backend(name: str, heap_size: int | None = None, **options):
@@ -80,8 +141,12 @@ def make_backend(name: str, heap_size: int | None = None, **options):
         backend = get_backend(name, **options)
     except TypeError as e:
         raise UsageError(f"backend {name!r} does not take {sorted(options)}: {e}") from None
-    except ValueError as e:
+    except ValueError as e:  # a bad object set among them: one line naming its file
         raise UsageError(str(e)) from None
+    for note in getattr(backend, "notes", ()):  # what loading the object set repaired
+        if note not in _NOTED:  # once a command, however many backends it makes
+            _NOTED.add(note)
+            print(f"bt-search: note: {note}", file=sys.stderr)
     if heap_size is not None:
         limit = getattr(backend, "max_heap_size", None)
         if heap_size < 1 or (limit is not None and heap_size > limit):

@@ -22,9 +22,11 @@ from bt_search.study.datasets import (
     HeapDataset,
     check_heaps,
     dataset_meta,
+    drawn_from,
     generate_heaps,
     heap_seed,
     load_heaps,
+    objects_spec,
     save_heaps,
 )
 from primitives.determinism import describe
@@ -53,15 +55,21 @@ def _reported(func: Any) -> Any:
     return run
 
 
-def _load(file: str) -> HeapDataset:
-    """The dataset in ``file``, every heap checked against its backend's models and world."""
+def _load(file: str) -> tuple[HeapDataset, Any]:
+    """The dataset in ``file``, every heap checked against its backend's models and world,
+    and that backend (yours to close), made with the object set the heaps were drawn from."""
     try:
         ds = load_heaps(file)
-        backend = make_backend(str(ds.meta.get("backend", "pybullet")))
+        name = str(ds.meta.get("backend", "pybullet"))
+        options = {}
+        if name == "pybullet":
+            options = common.with_objects({}, objects_spec(file, ds.meta))
+        backend = make_backend(name, **options)
         try:
-            return check_heaps(ds, backend)
-        finally:
+            return check_heaps(ds, backend), backend
+        except BaseException:
             backend.close()
+            raise
     except DatasetError as e:
         raise _usage_error(str(e)) from None
 
@@ -95,6 +103,9 @@ def cmd_heaps_generate(args: argparse.Namespace) -> int:
         f"{len(heaps)} heaps of {args.size} objects (seed {args.seed}): "
         f"median target visible fraction {median}, {seconds:.1f} s"
     )
+    stamp = meta.get("object_set")
+    if stamp:
+        print(f"drawn from object set {stamp['name']} (digest {stamp['digest']})")
     return 0
 
 
@@ -108,6 +119,13 @@ def _summary(ds: HeapDataset, file: str) -> None:
     )
     if extra:
         print(f"  {extra}")
+    stamp = drawn_from(m)
+    digest = (
+        f" (digest {stamp['digest']})"
+        if stamp.get("digest")
+        else " (the file has no stamp: it was written before heap files named their set)"
+    )
+    print(f"  object set {stamp['name']}{digest}")
     print(f"  made with {describe(m.get('environment'))}")
     size_text = ", ".join(map(str, sizes)) if sizes else str(m.get("heap_size"))
     print(f"  {len(heaps)} heaps of {size_text} objects")
@@ -134,7 +152,7 @@ def _summary(ds: HeapDataset, file: str) -> None:
         print(f"  {n_models} distinct models; most common: {shown}")
 
 
-def _show_heap(ds: HeapDataset, file: str, index: int, out: Path | None) -> None:
+def _show_heap(ds: HeapDataset, file: str, index: int, out: Path | None, backend: Any) -> None:
     heap = ds.heaps[index]
     vis = heap.target_visible_fraction
     vis_text = f", {100 * vis:.0f}% visible" if vis is not None else ""
@@ -147,17 +165,13 @@ def _show_heap(ds: HeapDataset, file: str, index: int, out: Path | None) -> None
         print(f"  {i:3d}  {key:28s} {v}  at ({x:+.3f}, {y:+.3f}, {z:.3f}) m{mark}")
     if out is None:
         return
-    from backends.pybullet.backend import PybulletBackend
     from bt_search.watch.pictures import draw_observation, write_png
 
-    backend = PybulletBackend()
     try:
         backend.reset(heap)
         obs = backend.observe()
     except ValueError as e:
         raise _usage_error(f"{file}: heap {index}: {e}") from None
-    finally:
-        backend.close()
     caption = f"heap {index}: target {heap.target}{vis_text}"
     try:
         write_png(out, draw_observation(obs, caption=caption))
@@ -198,18 +212,21 @@ def cmd_heaps_show(args: argparse.Namespace) -> int:
     """Summarise a dataset, or show (and draw) one of its heaps."""
     if args.index is None and args.out is not None:
         raise _usage_error("--out draws one heap: give its INDEX")
-    ds = _load(args.file)
-    if args.index is None:
-        _summary(ds, args.file)
+    ds, backend = _load(args.file)
+    try:
+        if args.index is None:
+            _summary(ds, args.file)
+            return 0
+        if not 0 <= args.index < len(ds):
+            last = f" (0 .. {len(ds) - 1})" if len(ds) else ""
+            raise _usage_error(
+                f"heap index {args.index} is out of range: {args.file} has {len(ds)} heaps{last}"
+            )
+        out = None if args.out is None else _picture_path(args.out, args.index)
+        _show_heap(ds, args.file, args.index, out, backend)
         return 0
-    if not 0 <= args.index < len(ds):
-        last = f" (0 .. {len(ds) - 1})" if len(ds) else ""
-        raise _usage_error(
-            f"heap index {args.index} is out of range: {args.file} has {len(ds)} heaps{last}"
-        )
-    out = None if args.out is None else _picture_path(args.out, args.index)
-    _show_heap(ds, args.file, args.index, out)
-    return 0
+    finally:
+        backend.close()
 
 
 def add_heaps_commands(sub: Any) -> None:

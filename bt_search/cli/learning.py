@@ -1,6 +1,7 @@
 """``bt-search data``, ``train`` and ``eval``: the learned models' data, training, evaluation.
 
 bt-search data {segmentation,recognition,grasps} --count N --seed S --out DIR [--split SPLIT]
+               [--objects SET]
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR --out FILE
                 [--epochs E] [--device cpu|cuda] [--seed S]
 bt-search eval {segmenter,recognizer,gqcnn-pj,gqcnn-suction} [--count N] [--seed S]
@@ -14,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from bt_search.cli.common import int_arg, seed_arg
+from bt_search.cli.common import add_objects_option, int_arg, make_backend, seed_arg, with_objects
 from bt_search.errors import SearchError, UsageError
 
 
@@ -38,7 +39,13 @@ def cmd_data(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"--out {out}: not empty (data sets are written into a new folder)")
-    summary = dataset_module(args.kind).make_data(out, args.count, args.seed, args.split)
+    # the object set, opened (and checked: a bad one is one line) before any scene is drawn
+    backend = make_backend("pybullet", **with_objects({}, args.objects))
+    objects = backend.object_set
+    backend.close()
+    summary = dataset_module(args.kind).make_data(
+        out, args.count, args.seed, args.split, objects=objects
+    )
     print(json.dumps(summary))
     return 0
 
@@ -85,6 +92,7 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--seed", type=seed_arg, default=0, metavar="S")
     d.add_argument("--out", required=True, metavar="DIR")
     d.add_argument("--split", choices=("train", "test", "all"), default="train")
+    add_objects_option(d)
     d.set_defaults(func=_checkpoint_errors(cmd_data))
 
     t = sub.add_parser("train", help="train a model on a data set")

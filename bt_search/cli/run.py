@@ -7,6 +7,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from backends.yumi.errors import DryRunDone
 from bt_search.cli.common import (
@@ -16,6 +17,7 @@ from bt_search.cli.common import (
     heap_size_arg,
     int_arg,
     make_backend,
+    objects_for_heaps,
     seed_arg,
 )
 from bt_search.cli.yumi import add_robot_options, robot_options
@@ -41,6 +43,7 @@ def run_one(
     supervisor: str | None = None,
     host: str = "127.0.0.1",
     backend_options: dict | None = None,
+    heap_meta: dict | None = None,
 ):
     """Load, generate the heap (or take ``heap``), run; returns (result, final tree text).
 
@@ -51,7 +54,9 @@ def run_one(
     seconds after the episode; ``"text"`` redraws the tree in the terminal every tick.
     ``supervisor`` (``human_select``): ``page`` (the live page's choice panel, served on
     ``host``), ``terminal`` (stdin) or ``script:RULE``. ``backend_options``: keyword
-    arguments of the backend (``perception``, ``split``).
+    arguments of the backend (``perception``, ``split``, ``object_set``). ``heap_meta``:
+    the header of ``heap_ref``'s file, whose heap is checked against the backend (its
+    object set, models and poses) before the episode.
     """
     if supervisor == "page" and watch != "page":
         watch = "page"
@@ -62,6 +67,7 @@ def run_one(
             return run_one(
                 file, heap_size, seed, overrides, backend_name, out, capture_tree,
                 Path(tmp), heap, heap_ref, watch, port, hold, supervisor, host, backend_options,
+                heap_meta,
             )  # fmt: skip
     import py_trees
 
@@ -80,6 +86,12 @@ def run_one(
         asks = any(getattr(b, "leaf_name", None) == "human_select" for b in tree.root.iterate())
         supervisor = "page" if asks else None  # the page's choice panel, for human_select
     backend = make_backend(backend_name, heap_size, **(backend_options or {}))
+    if heap is not None and heap_ref is not None and heap_meta is not None:
+        try:
+            check_dataset_heap(backend, heap, heap_ref, heap_meta)
+        except UsageError:
+            backend.close()
+            raise
     writer = None
     server = None
     text_watch = TextWatch() if watch == "text" else None
@@ -220,18 +232,39 @@ def provenance(options: dict | None) -> dict:
     return out
 
 
-def dataset_heap(path: str | Path, index: int):
-    """Heap ``index`` of dataset file ``path`` (UsageError if it has none)."""
+def dataset_heap(path: str | Path, index: int, with_meta: bool = False):
+    """Heap ``index`` of dataset file ``path`` (UsageError if it has none); with
+    ``with_meta``, (heap, the file's header)."""
     from bt_search.errors import DatasetError
     from bt_search.study.datasets import load_heaps
 
     try:
-        heaps = load_heaps(path).heaps
+        ds = load_heaps(path)
     except DatasetError as e:
         raise UsageError(str(e)) from None
+    heaps = ds.heaps
     if not 0 <= index < len(heaps):
         raise UsageError(f"--index {index}: {path} holds heaps 0 to {len(heaps) - 1}")
-    return heaps[index]
+    return (heaps[index], ds.meta) if with_meta else heaps[index]
+
+
+def check_dataset_heap(backend: Any, heap: Any, heap_ref: dict, meta: dict) -> None:
+    """UsageError, one line, if ``heap`` (``heap_ref``'s, of a file with header ``meta``)
+    cannot be loaded into ``backend``: drawn from another object set, an unknown model, a
+    pose that is no resting pose."""
+    from bt_search.errors import DatasetError
+    from bt_search.study.datasets import check_object_set
+
+    path, index = heap_ref["heap_file"], heap_ref["index"]
+    try:
+        check_object_set(path, meta, backend)
+        check = getattr(backend, "check_heap", None)
+        if check is not None:
+            check(heap)
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    except ValueError as e:
+        raise UsageError(f"{path}: heap {index}: {e}") from None
 
 
 TIMERS_SHOWN = ("physics", "rendering", "planning", "perception")
@@ -275,14 +308,17 @@ def _print_result(result, out: Path | None, robot: bool = False) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     trace = Path(args.trace) if args.trace else None
-    heap, heap_ref = None, None
+    heap, heap_ref, heap_meta = None, None, None
     heap_size, seed = args.heap_size, args.seed
+    options = backend_options(args)
     if args.heaps is not None or args.index is not None:
         if args.heaps is None or args.index is None:
             raise UsageError("--heaps FILE and --index I go together")
         if heap_size is not None or seed is not None:
             raise UsageError("--heaps FILE --index I takes the heap's own size and seed")
-        heap = dataset_heap(args.heaps, args.index)
+        if args.backend == "pybullet":  # without --objects: the set the file names
+            options = objects_for_heaps(args, [args.heaps])
+        heap, heap_meta = dataset_heap(args.heaps, args.index, with_meta=True)
         heap_size, seed = len(heap.models), heap.seed
         heap_ref = {"heap_file": args.heaps, "index": args.index}
     if args.host != "127.0.0.1" and args.supervisor not in (None, "page"):
@@ -301,19 +337,20 @@ def cmd_run(args: argparse.Namespace) -> int:
             trace=trace,
             heap=heap,
             heap_ref=heap_ref,
+            heap_meta=heap_meta,
             watch=args.watch,
             port=args.port,
             hold=args.watch_hold,
             supervisor=args.supervisor,
             host=args.host,
-            backend_options={**backend_options(args), **robot},
+            backend_options={**options, **robot},
         )
     except DryRunDone as done:
         return _print_dry_run(args, done.plans, None)
     if robot.get("dry_run"):
         return _print_dry_run(args, [], result)
     if args.json:
-        print(json.dumps({**result.to_json(), **provenance(backend_options(args))}))
+        print(json.dumps({**result.to_json(), **provenance(options)}))
     else:
         _print_result(result, out, robot=bool(robot))
         if trace is not None:

@@ -2,7 +2,7 @@
 
 One module per model family, each with the same three functions::
 
-    make_data(out: Path, count: int, seed: int, split: str) -> dict      # summary
+    make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dict  # summary
     train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict
     evaluate(kind: str, count: int, seed: int, checkpoint: Path | None) -> dict
 
@@ -11,8 +11,9 @@ One module per model family, each with the same three functions::
 - ``grasps``: data ``grasps``, models ``gqcnn-pj`` and ``gqcnn-suction``.
 
 Data always come from the pybullet backend with its sensor model on, seeded, from the
-object set's training split; ``evaluate`` makes its own data from the test split (objects
-never seen in training). The networks themselves live in ``primitives.learned``.
+object set's training split (the convex set, or ``objects``: ``bt-search data
+--objects``); ``evaluate`` makes its own data from the test split (objects never seen in
+training). The networks themselves live in ``primitives.learned``.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """What every data set shares: seeded scenes from the simulator, shard files, metadata.
 
-A data set is a folder: ``meta.json`` (kind, count, seed, split, the command and the
-environment stamp) and ``shard_NNN.npz`` files of arrays. Everything in it is a function of
-the seed: :func:`scenes` draws scene ``i`` from ``(seed, i)`` alone.
+A data set is a folder: ``meta.json`` (kind, count, seed, split, the object set's stamp,
+the command and the environment stamp) and ``shard_NNN.npz`` files of arrays. Everything
+in it is a function of the seed: :func:`scenes` draws scene ``i`` from ``(seed, i)`` alone.
 """
 
 from __future__ import annotations
@@ -23,23 +23,33 @@ SCENE_SIZES = (4, 20)
 
 
 def scene_backend(split: str, **options):
-    """A pybullet backend drawing heaps from ``split``, with its sensor model on."""
+    """A pybullet backend drawing heaps from ``split``, with its sensor model on
+    (``object_set=``: the set the heaps are drawn from; default the convex set)."""
     from backends.pybullet.backend import PybulletBackend
 
+    if options.get("object_set") is None:
+        options.pop("object_set", None)
     return PybulletBackend(split=split, perception="image", **options)
 
 
 def scenes(
-    count: int, seed: int, split: str, sizes: tuple[int, int] = SCENE_SIZES, backend=None
+    count: int,
+    seed: int,
+    split: str,
+    sizes: tuple[int, int] = SCENE_SIZES,
+    backend=None,
+    objects=None,
 ) -> Iterator[tuple[int, object, object]]:
     """``count`` seeded heaps: (index, backend reset to the heap, observation with truth).
 
     Scene ``i`` is a heap of ``n`` objects (``n`` drawn in ``sizes``) from the seed
-    ``(seed, i)``, observed through the sensor model. The backend is yours to act on
-    between scenes (it is reset to the next heap).
+    ``(seed, i)``, observed through the sensor model, drawn from the object set
+    ``objects`` (an ``ObjectSet`` or its name; default the convex set) unless a
+    ``backend`` is given. The backend is yours to act on between scenes (it is reset to
+    the next heap).
     """
     own = backend is None
-    b = backend if backend is not None else scene_backend(split)
+    b = backend if backend is not None else scene_backend(split, object_set=objects)
     lo, hi = sizes
     hi = min(hi, b.max_heap_size)
     try:
@@ -59,12 +69,26 @@ def command_line() -> str:
     return " ".join(["bt-search", *sys.argv[1:]])
 
 
-def write_meta(out: Path, kind: str, count: int, seed: int, split: str, **extra) -> None:
+def objects_stamp(objects=None) -> dict:
+    """The stamp (``{"name", "digest"}``, as heap files have it) of the object set
+    ``objects`` (an ``ObjectSet``; None: the default convex set) a data set was drawn from."""
+    from backends.pybullet.backend import object_set_stamp
+    from backends.pybullet.objects import ObjectSet
+
+    return object_set_stamp(objects if objects is not None else ObjectSet.default())
+
+
+def write_meta(
+    out: Path, kind: str, count: int, seed: int, split: str, objects=None, **extra
+) -> None:
+    """``meta.json`` of a data set drawn from the object set ``objects`` (None: convex),
+    recorded as ``object_set`` (its stamp)."""
     meta = {
         "kind": kind,
         "count": int(count),
         "seed": int(seed),
         "split": split,
+        "object_set": objects_stamp(objects),
         "command": command_line(),
         "environment": environment(),
         **extra,

@@ -270,14 +270,16 @@ def _collect(parts: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
     return arrays
 
 
-def generate(count: int, seed: int, split: str, on_shard=None) -> dict[str, np.ndarray]:
-    """Labelled samples of ``count`` seeded scenes of ``split`` (both kinds); with
-    ``on_shard(index, arrays)`` they are handed over every ``SHARD_SCENES`` scenes
-    instead of returned."""
+def generate(
+    count: int, seed: int, split: str, on_shard=None, objects=None
+) -> dict[str, np.ndarray]:
+    """Labelled samples of ``count`` seeded scenes of ``split`` (both kinds) of the object
+    set ``objects`` (default: convex); with ``on_shard(index, arrays)`` they are handed
+    over every ``SHARD_SCENES`` scenes instead of returned."""
     labeller = Labeller()
     parts: dict[str, list[np.ndarray]] = {}
     shard = 0
-    for i, b, obs in ds.scenes(count, seed, split):
+    for i, b, obs in ds.scenes(count, seed, split, objects=objects):
         for k, v in scene_samples(b, obs, i, seed, labeller).items():
             parts.setdefault(k, []).extend(v)
         if on_shard is not None and ((i + 1) % SHARD_SCENES == 0 or i + 1 == count):
@@ -287,8 +289,9 @@ def generate(count: int, seed: int, split: str, on_shard=None) -> dict[str, np.n
     return _collect(parts)
 
 
-def make_data(out: Path, count: int, seed: int, split: str) -> dict:
-    """``bt-search data grasps``: labelled crops of both kinds in shards under ``out``."""
+def make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dict:
+    """``bt-search data grasps``: labelled crops of both kinds in shards under ``out``,
+    from heaps of the object set ``objects`` (an ``ObjectSet``; default: convex)."""
     t0 = time.perf_counter()
     totals = {"pj": [0, 0], "suction": [0, 0]}
 
@@ -299,7 +302,7 @@ def make_data(out: Path, count: int, seed: int, split: str) -> dict:
             totals[p][1] += int(arrays[f"{p}_label"].sum())
 
     out.mkdir(parents=True, exist_ok=True)
-    generate(count, seed, split, on_shard=write)
+    generate(count, seed, split, on_shard=write, objects=objects)
     summary = {
         "pj_samples": totals["pj"][0],
         "pj_positive": totals["pj"][1],
@@ -308,7 +311,7 @@ def make_data(out: Path, count: int, seed: int, split: str) -> dict:
         "label_threshold": LABEL_THRESHOLD,
         "seconds": round(time.perf_counter() - t0, 1),
     }
-    ds.write_meta(out, "grasps", count, seed, split, **summary)
+    ds.write_meta(out, "grasps", count, seed, split, objects, **summary)
     return {"out": str(out), **summary}
 
 

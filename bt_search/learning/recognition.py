@@ -116,14 +116,15 @@ def _view_arrays(views) -> tuple[np.ndarray, np.ndarray]:
 # ---- data -------------------------------------------------------------------------------
 
 
-def make_data(out: Path, count: int, seed: int, split: str) -> dict:
-    """Write a recognition data set of ``count`` heaps to ``out`` (see the module doc)."""
+def make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dict:
+    """Write a recognition data set of ``count`` heaps of the object set ``objects`` (an
+    ``ObjectSet``; default: convex) to ``out`` (see the module doc)."""
     from backends.pybullet.views import render_target_views
     from backends.pybullet.world import World
 
     out = Path(out)
     t0 = time.perf_counter()
-    backend = scene_backend(split)
+    backend = scene_backend(split, object_set=objects)
     models: dict[str, int] = {}
     crops_ = {k: [] for k in ("col", "cov", "model", "scene", "visible", "target")}
     tviews = {k: [] for k in ("col", "cov", "scene", "model")}
@@ -229,6 +230,7 @@ def make_data(out: Path, count: int, seed: int, split: str) -> dict:
         count,
         seed,
         split,
+        objects,
         models=keys,
         colors=colors,
         views_per_model=VIEWS_PER_MODEL,

@@ -41,11 +41,14 @@ def _scene_arrays(obs) -> tuple[np.ndarray, np.ndarray]:
     return x, labels
 
 
-def make_data(out: Path, count: int, seed: int, split: str) -> dict:
+def make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dict:
+    """``bt-search data segmentation``: ``count`` scenes of the object set ``objects`` (an
+    ``ObjectSet``; default: convex): the network's input (from depth) and instance labels,
+    in shards under ``out``."""
     t0 = time.perf_counter()
     xs, ls = [], []
     shard = 0
-    for _, _, obs in ds.scenes(count, seed, split):
+    for _, _, obs in ds.scenes(count, seed, split, objects=objects):
         x, labels = _scene_arrays(obs)
         xs.append(x.astype(np.float16))
         ls.append(labels)
@@ -54,7 +57,7 @@ def make_data(out: Path, count: int, seed: int, split: str) -> dict:
             shard, xs, ls = shard + 1, [], []
     if xs:
         ds.write_shard(out, shard, {"x": np.stack(xs), "labels": np.stack(ls)})
-    ds.write_meta(out, KIND, count, seed, split)
+    ds.write_meta(out, KIND, count, seed, split, objects)
     return {"kind": KIND, "scenes": count, "seconds": round(time.perf_counter() - t0, 1)}
 
 

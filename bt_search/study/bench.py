@@ -11,14 +11,15 @@ on (tree, overrides, heap), never on which worker ran it or in what order.
 The parent appends one JSON line per finished episode to ``OUT/results.jsonl`` (flushed
 and fsynced), so a killed run loses only the heaps in flight; running the same command
 again skips every key already there. A resume must run what the records there ran: the
-same tree file (its sha256, subtrees included), params, supervisor, backend options and
-checkpoints; any difference is refused (UsageError, one line naming it), never mixed
-in. An episode that raises is written as an error line (``"error": ...``), listed in the
-report and retried by the next run, whose record then replaces the error line (one line
-per episode); it never stops the run. A worker process that dies under a heap is
-replaced and the heap tried again on the new one; a heap under which
-:data:`WORKER_TRIES` workers died is given up, with error lines naming it
-(``"worker failed: WorkerDiedError: ..."``), and the rest of the bench goes on.
+same tree file (its sha256, subtrees included), params, supervisor, backend options,
+object set (its stamp: name and digest) and checkpoints; any difference is refused
+(UsageError, one line naming it), never mixed in. An episode that raises is written as
+an error line (``"error": ...``), listed in the report and retried by the next run,
+whose record then replaces the error line (one line per episode); it never stops the
+run. A worker process that dies under a heap is replaced and the heap tried again on the
+new one; a heap under which :data:`WORKER_TRIES` workers died is given up, with error
+lines naming it (``"worker failed: WorkerDiedError: ..."``), and the rest of the bench
+goes on.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from bt_search.errors import UsageError
-from bt_search.study.report import BACKEND_DEFAULTS
+from bt_search.study.report import BACKEND_DEFAULTS, DEFAULT_OBJECT_SET
 from bt_search.study.results import (
     RESULTS,
     CorruptResultsError,
@@ -81,17 +82,22 @@ def _heap_seed(dataset_seed: int, index: int) -> int:
     return heap_seed(dataset_seed, index)
 
 
-def resolve_sources(heap_sources: Iterable[Any], seed: int) -> list[HeapSource]:
+def resolve_sources(
+    heap_sources: Iterable[Any], seed: int, checker: Any = None
+) -> list[HeapSource]:
     """Dataset files (str/Path) and ``(size, count)`` pairs as :class:`HeapSource` objects.
 
     Dataset files are read here (``DatasetError`` propagates) to learn how many heaps
-    they hold; generated sizes are checked against the backend's bin (UsageError).
+    they hold, and checked against ``checker`` (a backend made as the workers' are: a
+    file drawn from another object set, an unknown model or a bad pose is refused before
+    any episode; without one, a default backend, made and closed here); generated sizes
+    are checked against the backend's bin (UsageError).
     """
     from bt_search.errors import UsageError
 
     out: list[HeapSource] = []
     sizes: list[int] = []
-    checker = None
+    own = checker is None
     for src in heap_sources:
         if isinstance(src, HeapSource):
             out.append(src)
@@ -106,7 +112,8 @@ def resolve_sources(heap_sources: Iterable[Any], seed: int) -> list[HeapSource]:
             try:
                 check_heaps(dataset, checker)  # a bad model or pose: before any episode
             except Exception:
-                checker.close()
+                if own:
+                    checker.close()
                 raise
             out.append(HeapSource(str(src), len(dataset.heaps), path=str(src)))
         else:
@@ -115,7 +122,7 @@ def resolve_sources(heap_sources: Iterable[Any], seed: int) -> list[HeapSource]:
                 raise UsageError(f"--count must be at least 1, got {count}")
             sizes.append(int(size))
             out.append(HeapSource.generated(int(size), int(count), seed))
-    if checker is not None:
+    if own and checker is not None:
         checker.close()
     if sizes:
         from backends.pybullet.backend import DEFAULT_BIN
@@ -176,9 +183,12 @@ def _init_worker(overrides: list[str], backend_options: dict | None = None) -> N
     warnings.simplefilter("ignore")
     logging.disable(logging.WARNING)
     ident = mp.current_process()._identity
+    backend = get_backend(BACKEND, **(backend_options or {}))
     _WORKER.update(
-        backend=get_backend(BACKEND, **(backend_options or {})),
+        backend=backend,
         backend_options=dict(backend_options or {}),
+        # the set's stamp, on every record of a bench with another set than the default
+        object_set=backend.object_set_stamp() if "object_set" in (backend_options or {}) else None,
         planner=GraspPlanner(cache_dir=cache_dir()),
         overrides=list(overrides),
         trees={},
@@ -255,6 +265,8 @@ def run_unit(items: list[dict]) -> list[dict]:
                 record["supervisor"] = spec
                 if _WORKER["backend_options"]:
                     record["backend_options"] = _WORKER["backend_options"]
+                    if _WORKER.get("object_set") is not None:
+                        record["object_set"] = _WORKER["object_set"]
                     if _WORKER["backend_options"].get("perception") == "image":
                         record["models"] = _models()
         except Exception as e:  # noqa: BLE001 - recorded, reported at the end
@@ -562,15 +574,47 @@ def _show(value: Any) -> str:
 
 
 def _options_text(options: dict) -> str:
-    """Backend options as the flags that give them: ``--perception image --split test``."""
+    """Backend options as the flags that give them: ``--perception image --split test``
+    (the object set aside: :func:`check_resume_objects` compares it)."""
+    options = {k: v for k, v in options.items() if k != "object_set"}
     if not options:
         return "the default backend options (ground-truth perception, all models)"
     return " ".join(f"--{k} {_show(v)}" for k, v in sorted(options.items()))
 
 
 def _effective(options: dict) -> dict:
-    """The options in effect: ``--split all`` is the same bench as no --split."""
-    return {**BACKEND_DEFAULTS, **options}
+    """The options in effect: ``--split all`` is the same bench as no --split. The object
+    set is left out: two ways of naming one set (a folder by a relative and an absolute
+    path) are one set, which its stamp says (:func:`check_resume_objects`)."""
+    return {**BACKEND_DEFAULTS, **{k: v for k, v in options.items() if k != "object_set"}}
+
+
+def _set_text(stamp: dict) -> str:
+    digest = stamp.get("digest")
+    return f"object set {stamp['name']!r}" + (f" (digest {digest})" if digest else "")
+
+
+def check_resume_objects(scan: ResultsScan, stamp: dict | None) -> None:
+    """Refuse (UsageError, one line naming the record's line and both sets) a resume
+    whose object set is not the one the finished records ran with: ``stamp`` is this
+    command's (``object_set_stamp()``; None: the default convex set), a record's is its
+    ``object_set`` (none: the convex set). Two sets with digests are the same when their
+    digests are; a user's folder whose meshes changed is another set."""
+    now = stamp if stamp is not None else {"name": DEFAULT_OBJECT_SET}
+    for rec, line in zip(scan.records, scan.lines, strict=True):
+        if "error" in rec:
+            continue
+        there = rec.get("object_set") or {"name": DEFAULT_OBJECT_SET}
+        if there.get("digest") and now.get("digest"):
+            same = there["digest"] == now["digest"]
+        else:
+            same = there.get("name") == now["name"]
+        if not same:
+            raise UsageError(
+                f"{scan.where(line)}: {rec['tree_file']} ran there with {_set_text(there)};"
+                f" this command gives {_set_text(now)}: pass the same --objects (with the same"
+                " meshes), or use another --out"
+            )
 
 
 def _differences(there: dict, now: dict) -> tuple[str, str]:
@@ -675,10 +719,13 @@ def run_bench(
     TreeError before any work starts. Episodes that raise are error lines, not exceptions:
     the caller reads them from the results (``bt-search bench`` then exits with status 1).
     ``backend_options``: keyword arguments of every worker's backend (``perception``,
-    ``split``), written into each record. ``supervisor`` (``script:RULE``): a fresh
+    ``split``, ``object_set``: a set's name or a user's folder), written into each record
+    (with the set's stamp, ``object_set``, for another set than the default); a bad object
+    set is a UsageError before any worker starts. ``supervisor`` (``script:RULE``): a fresh
     scripted clicker answers ``human_select`` in each episode of a tree that has it (and
-    such a tree needs one). A resume whose trees, params, supervisor, backend options or
-    checkpoints differ from the records there is a UsageError (:func:`check_resume`),
+    such a tree needs one). A resume whose trees, params, supervisor, backend options,
+    object set or checkpoints differ from the records there is a UsageError
+    (:func:`check_resume`, :func:`check_resume_objects`),
     before anything runs or the file changes. A corrupt line in the results file is a
     :class:`~bt_search.study.results.CorruptResultsError` error, the file untouched, unless
     ``skip_corrupt``: then it is left out (and left in the file) and its episode runs again.
@@ -721,8 +768,13 @@ def run_bench(
             "supervisor": supervisor if asks else None,  # a tree that never asks has none
             "asks": asks,
         }
-    sources = resolve_sources(heap_sources, seed)
     backend_options = dict(backend_options or {})
+    parent = _parent_backend(backend_options)
+    try:
+        sources = resolve_sources(heap_sources, seed, checker=parent)
+        stamp = parent.object_set_stamp() if "object_set" in backend_options else None
+    finally:
+        parent.close()
     models = None
     if backend_options.get("perception") == "image":
         from primitives.learned.checkpoint import digests
@@ -736,6 +788,7 @@ def run_bench(
     if scan.corrupt and not skip_corrupt:
         raise CorruptResultsError(scan.corrupt_message())
     check_resume(scan, expected, backend_options, models)
+    check_resume_objects(scan, stamp)
     for line, why in scan.corrupt:
         _note(f"bench: skipping {scan.where(line)}: a corrupt line, {why} (it stays in the file)")
     if scan.cut_tail is not None:
@@ -799,6 +852,21 @@ def run_bench(
                 f"  {e['tree_file']} {e['heap_file']} #{e['index']}: {e['error']}", file=sys.stderr
             )
     return out_dir
+
+
+def _parent_backend(backend_options: dict) -> Any:
+    """A backend made as every worker's will be, in this process, before any starts: a bad
+    object set is a UsageError here (one line naming its file), not a failure of each
+    worker; what loading the set repaired is said once, here."""
+    from backends import get_backend
+
+    try:
+        backend = get_backend(BACKEND, **backend_options)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    for note in getattr(backend, "notes", ()):
+        _note(f"bt-search: note: {note}")
+    return backend
 
 
 def _bar_note(bar: Any) -> Callable[[str], None]:

@@ -5,8 +5,11 @@ object per line, each line ending in ``\\n``.
 
 - line 1, the header: ``{"format": "bt_search.heaps", "version": 1, "count": K,
   "heap_size": N, "seed": S, "backend": "pybullet", "created_with": "bt_search 0.1.0",
-  "object_set_size": M, "split": "all", "environment": {...}, ...}`` (``environment``:
-  where the heaps were made, :func:`primitives.determinism.environment`);
+  "object_set_size": M, "object_set": {"name": "convex", "digest": "..."}, "split": "all",
+  "environment": {...}, ...}`` (``environment``: where the heaps were made,
+  :func:`primitives.determinism.environment`; ``object_set``: the set the heaps were drawn
+  from, the backend's ``object_set_stamp()``; a file without it, as every file written
+  before the stamp, was drawn from the ``convex`` set);
 - lines 2..K+1, one heap each: :meth:`Heap.to_dict` plus ``"index"`` (0-based, in order).
   Floats are written with ``repr`` precision, so poses load back bit for bit.
 
@@ -34,6 +37,7 @@ from typing import IO, Any
 import numpy as np
 
 from backends.pybullet.heaps import Heap
+from backends.pybullet.objects import DEFAULT_OBJECT_SET
 from bt_search.errors import DatasetError
 from bt_search.study.workers import one_thread_env
 from primitives.determinism import environment
@@ -99,8 +103,10 @@ def generate_heaps(
 
     ``backend`` is anything with ``generate_heap(n, seed)`` (it is left reset to the last
     heap). With ``workers`` > 1 the heaps are made in that many processes, each with its
-    own backend of the same ``name`` and ``split`` (the heaps are the same: each depends
-    only on its seed). ``progress`` shows a tqdm bar on stderr. Raises ValueError for a bad size.
+    own backend of the same ``name``, ``split`` and object set (``object_set_spec``; the
+    heaps are the same: each depends only on its seed; a set that no name opens, made in
+    Python, is generated in this process). ``progress`` shows a tqdm bar on stderr.
+    Raises ValueError for a bad size.
     """
     from tqdm import tqdm
 
@@ -108,6 +114,8 @@ def generate_heaps(
         raise ValueError(f"count must be >= 0, got {count}")
     jobs = [(size, heap_seed(seed, i)) for i in range(count)]
     bar = dict(desc="heaps", unit="heap", file=sys.stderr, disable=not progress, total=count)
+    if hasattr(backend, "object_set_spec") and backend.object_set_spec is None:
+        workers = 1  # a set made in Python: another process could not open it again
     if workers <= 1 or count <= 1:
         return [backend.generate_heap(*job) for job in tqdm(jobs, **bar)]
     import multiprocessing as mp
@@ -116,6 +124,9 @@ def generate_heaps(
     name = getattr(backend, "name", None)
     if not isinstance(name, str):
         raise ValueError("parallel heap generation needs a backend with a registered name")
+    options = {"split": backend.split} if hasattr(backend, "split") else {}
+    if hasattr(backend, "object_set_spec"):
+        options["object_set"] = backend.object_set_spec  # the same set, opened again there
     first = backend.generate_heap(*jobs[0])  # a bad size fails here, before any process
     with (
         one_thread_env(),
@@ -123,7 +134,7 @@ def generate_heaps(
             max_workers=min(workers, count - 1),
             mp_context=mp.get_context("spawn"),
             initializer=_gen_init,
-            initargs=(name, {"split": backend.split} if hasattr(backend, "split") else {}),
+            initargs=(name, options),
         ) as pool,
     ):
         bar["initial"] = 1
@@ -144,6 +155,9 @@ def dataset_meta(backend: Any, size: int, seed: int) -> dict[str, Any]:
     object_set = getattr(backend, "object_set", None)
     if object_set is not None:
         meta["object_set_size"] = len(object_set)
+    stamp = getattr(backend, "object_set_stamp", None)
+    if stamp is not None:
+        meta["object_set"] = stamp()
     split = getattr(backend, "split", None)
     if split is not None:
         meta["split"] = split
@@ -290,10 +304,76 @@ def load_heaps(path: str | Path) -> HeapDataset:
     return HeapDataset(path=path, heaps=heaps, meta=header)
 
 
+def drawn_from(meta: dict[str, Any]) -> dict[str, Any]:
+    """The object-set stamp of a heap file's header ``meta``: ``{"name", "digest"}`` (and
+    ``path`` for a user's set), or ``{"name": "convex"}`` for a file without one (every
+    file written before the stamp was drawn from the convex set)."""
+    stamp = meta.get("object_set")
+    if isinstance(stamp, dict) and isinstance(stamp.get("name"), str):
+        return stamp
+    return {"name": DEFAULT_OBJECT_SET}
+
+
+def _stamp_text(stamp: dict[str, Any]) -> str:
+    digest = stamp.get("digest")
+    how = f"digest {digest}" if digest else "a file without an object-set stamp"
+    return f"{stamp['name']!r} ({how})"
+
+
+def objects_spec(path: str | Path, meta: dict[str, Any]) -> str:
+    """What ``--objects`` gives the set the heap file ``path`` (header ``meta``) was
+    drawn from: a built-in set's name, or the absolute path of a user's folder or file.
+    :class:`DatasetError` if that folder or file is gone."""
+    stamp = drawn_from(meta)
+    where = stamp.get("path")
+    if where is None:
+        return str(stamp["name"])
+    if not Path(where).exists():
+        raise DatasetError(
+            path,
+            f"its heaps were drawn from object set {_stamp_text(stamp)}, and {where} is gone:"
+            " pass --objects with the folder of those meshes",
+        )
+    return str(where)
+
+
+def check_object_set(path: str | Path, meta: dict[str, Any], backend: Any) -> None:
+    """Raise :class:`DatasetError` (one line naming both sets) if the heap file ``path``
+    (header ``meta``) was drawn from another object set than ``backend``'s
+    (``backend.object_set_stamp()``; a backend without one is not checked). Two stamps
+    with digests are the same set when their digests are (a user's folder may have
+    moved); an unstamped file is the convex set's, whatever its digest."""
+    stamp_of = getattr(backend, "object_set_stamp", None)
+    if stamp_of is None:
+        return
+    drawn, now = drawn_from(meta), stamp_of()
+    if drawn.get("digest") and now.get("digest"):
+        same = drawn["digest"] == now["digest"]
+    else:
+        same = drawn["name"] == now["name"]
+    if same:
+        return
+    if drawn["name"] == now["name"] or (drawn.get("path") and drawn.get("path") == now.get("path")):
+        what = "its meshes or manifest" if drawn.get("path") else "the code that builds them"
+        raise DatasetError(
+            path,
+            f"its heaps were drawn from object set {_stamp_text(drawn)}, whose models have"
+            f" changed since ({what}): it is now {_stamp_text(now)}; restore them, or draw"
+            " the heaps again",
+        )
+    raise DatasetError(
+        path,
+        f"its heaps were drawn from object set {_stamp_text(drawn)}, not {_stamp_text(now)}:"
+        f" pass --objects {drawn['name']}",
+    )
+
+
 def check_heaps(dataset: HeapDataset, backend: Any) -> HeapDataset:
     """Raise :class:`DatasetError` naming the file, the line and the object if a heap of
-    ``dataset`` cannot be loaded into ``backend`` (an unknown model, a pose that is no
-    resting pose: ``backend.check_heap``); returns ``dataset``. Run before any episode."""
+    ``dataset`` cannot be loaded into ``backend``: drawn from another object set
+    (:func:`check_object_set`), an unknown model, a pose that is no resting pose
+    (``backend.check_heap``); returns ``dataset``. Run before any episode."""
+    check_object_set(dataset.path, dataset.meta, backend)
     check = getattr(backend, "check_heap", None)
     if check is None:
         return dataset
@@ -303,6 +383,27 @@ def check_heaps(dataset: HeapDataset, backend: Any) -> HeapDataset:
         except ValueError as e:
             raise DatasetError(dataset.path, f"heap {i}: {e}", line=i + 2) from None
     return dataset
+
+
+def read_header(path: str | Path) -> dict[str, Any]:
+    """The header (line 1) of the heap file ``path``, without reading its heaps;
+    :class:`DatasetError` as :func:`load_heaps` raises it for a file that is none."""
+    path = Path(path)
+    try:
+        with _open(path, "r") as f:
+            first = f.readline()
+    except FileNotFoundError:
+        raise DatasetError(path, "no such file") from None
+    except IsADirectoryError:
+        raise DatasetError(path, "is a directory, not a heap dataset") from None
+    except UnicodeDecodeError:
+        raise DatasetError(path, "not a heap dataset (not UTF-8 text)", 1) from None
+    except (gzip.BadGzipFile, EOFError, OSError) as e:
+        kind = "a damaged gzip file" if path.name.endswith(".gz") else "unreadable"
+        raise DatasetError(path, f"{kind} ({e})") from None
+    if not first:
+        raise DatasetError(path, "empty file (no header line)")
+    return _parse_header(path, first.rstrip("\n"))
 
 
 def _parse_header(path: Path, text: str) -> dict[str, Any]:

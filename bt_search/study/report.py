@@ -4,9 +4,9 @@
 efficiency (mean actions over successes ± standard error), action counts by primitive,
 failure modes, per-primitive success of attempts and mean reward per action.
 ``tree_settings`` lists what each tree file ran with (its sha256, params, perception and
-other backend options, supervisor, checkpoints). ``write_report`` writes ``summary.json``,
-``summary.md`` (those settings, then the Table I/II layout, with the paper's Table I
-beside ours at N = 15), ``cumulative_success.png`` (Fig. 4B) and
+other backend options, object set, supervisor, checkpoints). ``write_report`` writes
+``summary.json``, ``summary.md`` (those settings, then the Table I/II layout, with the
+paper's Table I beside ours at N = 15), ``cumulative_success.png`` (Fig. 4B) and
 ``actions_vs_heap_size.png`` (Fig. 4A).
 """
 
@@ -109,14 +109,19 @@ def summarize(results: list[dict]) -> dict[str, Any]:
 
 BACKEND_DEFAULTS = {"perception": "ground_truth", "split": "all"}
 """The simulated bin's options when a bench gives none."""
+DEFAULT_OBJECT_SET = "convex"
+"""The object set of a record that names none (``backends.pybullet.objects``' default:
+records carry an ``object_set`` stamp only for another set)."""
 
 
 def tree_settings(results: list[dict]) -> list[dict]:
     """Per tree file (in the order of its first record), each distinct set of settings
     its records ran with: ``tree``, ``tree_file``, ``tree_sha256``, ``params``,
     ``perception`` (``ground_truth`` unless the backend options say otherwise),
-    ``split``, ``backend_options``, ``supervisor``, ``models`` (checkpoint digests, None
-    without learned perception) and ``episodes``. A bench makes one entry per tree file;
+    ``split``, ``backend_options``, ``object_set`` (the stamp ``{"name", "digest"}`` of
+    the set the heaps were drawn from; ``{"name": "convex"}`` for records without one),
+    ``supervisor``, ``models`` (checkpoint digests, None without learned perception) and
+    ``episodes``. A bench makes one entry per tree file;
     more than one means a file put together from several runs. Fields an older
     bt_search did not record are None. Error lines are left out.
     """
@@ -128,11 +133,14 @@ def tree_settings(results: list[dict]) -> list[dict]:
             "tree_sha256": r.get("tree_sha256"),
             "params": r.get("params"),
             "backend_options": r.get("backend_options", {}),
+            "object_set": r.get("object_set") or {"name": DEFAULT_OBJECT_SET},
             "supervisor": r.get("supervisor"),
             "models": r.get("models"),
         }
-        # --split all is no other bench than no --split: group on the options in effect
-        same = {**found, "backend_options": {**BACKEND_DEFAULTS, **found["backend_options"]}}
+        # --split all is no other bench than no --split: group on the options in effect;
+        # the object set by its stamp (one folder may have been named by two paths)
+        options = {k: v for k, v in found["backend_options"].items() if k != "object_set"}
+        same = {**found, "backend_options": {**BACKEND_DEFAULTS, **options}}
         key = (r["tree_file"], json.dumps(same, sort_keys=True))
         entry = out.get(key)
         if entry is None:
@@ -158,7 +166,9 @@ def _settings_markdown(settings: list[dict]) -> list[str]:
         "## Trees and settings",
         "",
         "What each tree ran with; a resume into this directory must run the same"
-        " (see docs/formats.md, Resuming).",
+        " (see docs/formats.md, Resuming). Perception names the other backend options and"
+        " the object set (`--objects`, with its digest) where they are not the defaults"
+        " (all models of the convex set).",
         "",
         "| policy | tree file | tree sha256 | params | perception | supervisor | models"
         " | episodes |",
@@ -171,10 +181,16 @@ def _settings_markdown(settings: list[dict]) -> list[str]:
             else (", ".join(f"{k}={_show(v)}" for k, v in e["params"].items()) or "–")
         )
         perception = e["perception"]
-        extra = {k: v for k, v in e["backend_options"].items() if k != "perception"}
-        if extra:
-            shown = ", ".join(f"{k} {_show(v)}" for k, v in sorted(extra.items()))
-            perception += f" ({shown})"
+        extra = {
+            k: v for k, v in e["backend_options"].items() if k not in ("perception", "object_set")
+        }
+        shown = [f"{k} {_show(v)}" for k, v in sorted(extra.items())]
+        stamp = e.get("object_set") or {"name": DEFAULT_OBJECT_SET}
+        if stamp["name"] != DEFAULT_OBJECT_SET or stamp.get("digest"):
+            digest = f" `{stamp['digest']}`" if stamp.get("digest") else ""
+            shown.append(f"objects {stamp['name']}{digest}")
+        if shown:
+            perception += f" ({', '.join(shown)})"
         models = "–" if not e["models"] else ", ".join(f"{k} `{v}`" for k, v in e["models"].items())
         sha = "not recorded" if e["tree_sha256"] is None else f"`{e['tree_sha256']}`"
         lines.append(
