@@ -14,7 +14,7 @@ pinned, the same lock and Python, neither made from a dirty tree:
 ``primitives.determinism.exact_match_promised``). Where that promise does not hold, the
 script says why and judges statistically instead: per tree and N, success rate and
 mean actions (over successes) within 3 standard errors of the study's on the same heaps.
-Needs ``results/paper_study/results.jsonl`` (``gunzip -k`` the .gz).
+Needs ``results/paper_study_convex/results.jsonl`` (``gunzip -k`` the .gz).
 Not a test. ``--count 100`` takes about 10 minutes on 2 cores.
 """
 
@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from bt_search.study.bench import run_bench  # noqa: E402
 from primitives.determinism import describe, environment, exact_match_promised  # noqa: E402
 
-STUDY = ROOT / "results" / "paper_study"
+STUDY = ROOT / "results" / "paper_study_convex"
 TREES = [
     ROOT / "trees" / f"{t}.yaml"
     for t in (

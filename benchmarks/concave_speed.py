@@ -15,10 +15,10 @@ convex parts and triangles per object; the time of building models and grasp set
 were not cached (kept apart: a study pays it once per model). Then the full study (1000
 heaps each of N=10, 15, 20; the five paper trees and singulate_first on them; 2 workers)
 extrapolated for each set two ways: the committed convex study's phases
-(results/paper_study/timing.log, its last complete run) scaled by the measured
+(results/paper_study_convex/timing.log, its last complete run) scaled by the measured
 concave/convex ratio of that phase, and directly (this run's seconds, N=``size``
 standing for every N and the mean of the measured trees for all six, over the 2-worker
-speed-up of results/paper_study/SCALING).
+speed-up of results/paper_study_convex/SCALING).
 
 Every heap and episode is hashed bit for bit (the heap's poses, each step's record and
 exact action, the poses the episode ends in): ``--json`` writes the hashes, so two runs
@@ -79,7 +79,7 @@ from bt_search.run.planning import GraspPlanner  # noqa: E402
 from bt_search.study.datasets import heap_seed  # noqa: E402
 from primitives.cache import cache_dir  # noqa: E402
 
-STUDY = ROOT / "results" / "paper_study"
+STUDY = ROOT / "results" / "paper_study_convex"
 STUDY_TREES = 6
 STUDY_HEAPS = 1000
 STUDY_SIZES = (10, 15, 20)
@@ -249,7 +249,7 @@ def _study_phases() -> tuple[dict[str, float], str] | None:
 
 
 def _speedup() -> float:
-    """The 2-worker speed-up of results/paper_study/SCALING (1.8 if unreadable)."""
+    """The 2-worker speed-up of results/paper_study_convex/SCALING (1.8 if unreadable)."""
     path = STUDY / "SCALING"
     if path.is_file():
         for line in path.read_text().splitlines():

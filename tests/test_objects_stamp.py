@@ -28,7 +28,7 @@ from bt_search.study.results import RESULTS
 
 TREE = str(TREES / "largest_first_push.yaml")
 DATA = Path(pybullet_data.getDataPath())
-STUDY = ROOT / "results" / "paper_study"
+STUDY = ROOT / "results" / "paper_study_convex"
 
 
 def _run(capsys, argv: list[str]) -> tuple[int, str, str]:
