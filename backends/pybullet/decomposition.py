@@ -8,8 +8,11 @@ of the parts' silhouettes (:func:`backends.pybullet.camera.amodal_mask`): one so
 
 The decomposition is CoACD's (``coacd.run_coacd`` with a fixed seed: deterministic, and
 the same at any thread count); ``benchmarks/decomposition.py`` measured it against
-pybullet's built-in V-HACD (``p.vhacd``), which crashed the process on every mesh it was
-given. CoACD takes seconds a mesh, so its parts are cached on disk
+pybullet's built-in V-HACD (``p.vhacd``): on one watertight body CoACD is ~3x faster and
+closer to the solid (+3% volume against +12%), on other meshes the two are close (see
+docs/objects.md, "Why CoACD"). V-HACD kills the process on the random_urdfs files as
+shipped, whose face lines end in a space; rewritten by trimesh they decompose. CoACD
+takes seconds a mesh, so its parts are cached on disk
 (:func:`decompose`): one file per mesh content, under a tag of this module's source and
 the versions of the libraries that compute it (as grasp sets are,
 :mod:`primitives.cache`), so a stale decomposition is never read.
@@ -45,8 +48,9 @@ COACD_PARAMS: dict[str, object] = {
     "merge": True,
 }
 """CoACD's settings: concavity threshold 0.05 (its default), and a search of about a third of
-its default effort (measured: ~2 s instead of ~7 s a random_urdfs mesh, the same parts
-count, union volume within a few per cent; see benchmarks/decomposition.py). The mesh is
+its default effort (MCTS nodes, iterations and depth), which an earlier session found some
+3x faster at about the same parts count and union volume (benchmarks/decomposition.py
+measures these settings, not the default's). The mesh is
 given watertight, so CoACD's manifold preprocessing (a remeshing that took ~100 s on a
 300-face mesh) is off."""
 FORMAT_VERSION = 1
