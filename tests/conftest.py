@@ -32,9 +32,21 @@ def grasp_cache(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def backend():
+    """The simulated bin with its defaults: heaps from the default (concave) object set."""
     from backends import get_backend
 
     b = get_backend("pybullet")
+    yield b
+    b.close()
+
+
+@pytest.fixture(scope="session")
+def convex_backend():
+    """The simulated bin drawing heaps from the convex set: for tests whose expected
+    actions, outcomes or numbers were found on that set's heaps (and its faster models)."""
+    from backends import get_backend
+
+    b = get_backend("pybullet", object_set="convex")
     yield b
     b.close()
 

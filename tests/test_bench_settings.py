@@ -4,7 +4,8 @@ must match the records already in --out, else the command stops with one line na
 difference (exit 2) and the directory is left as it was. summary.md and summary.json name
 all of them for every tree.
 
-Heaps are built by hand (tests/hand_heaps.py): two boxes, the target lifted at once."""
+Heaps are built by hand (tests/hand_heaps.py): two boxes, the target lifted at once, in
+a file of the default (concave) set, whose procedural boxes are the convex set's."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from conftest import TREES
 from hand_heaps import two_boxes
 
 import bt_search
+from backends.pybullet.objects import object_set
 from bt_search.cli import main
 from bt_search.study.datasets import dataset_meta
 from bt_search.study.results import RESULTS, read_results
@@ -55,17 +57,21 @@ def test_the_summaries_name_every_setting_of_every_tree(bench):
     (entry,) = json.loads((out / "summary.json").read_text())["trees"]
     assert entry["tree"] == "largest_first_push" and entry["tree_file"] == tree
     assert len(entry["tree_sha256"]) == 16 and entry["params"] == PUSH_PARAMS
+    # the heaps are the default (concave) set's, as their file says: the bench names it
+    stamp = {"name": "concave", "digest": object_set("concave").digest()}
     assert (entry["perception"], entry["split"], entry["backend_options"]) == (
         "ground_truth",
         "all",
-        {},
+        {"object_set": "concave"},
     )
+    assert entry["object_set"] == stamp
     assert (entry["supervisor"], entry["models"], entry["episodes"]) == (None, None, 2)
     md = (out / "summary.md").read_text()
     assert "## Trees and settings" in md
     assert (
         f"| largest_first_push | `{tree}` | `{entry['tree_sha256']}` | t_thresh=0.15, t_high=0.3,"
-        " t_r=0.9, push_limit=3, steps_per_object=2 | ground_truth | – | – | 2 |"
+        f" t_r=0.9, push_limit=3, steps_per_object=2 | ground_truth (objects concave"
+        f" `{stamp['digest']}`) | – | – | 2 |"
     ) in md
     for r in read_results(out / RESULTS):
         assert (r["tree_sha256"], r["params"], r["supervisor"]) == (

@@ -358,9 +358,10 @@ def test_py_trees_own_parser_builds_the_same_tree(tmp_path: Path, tree_file: Pat
     assert_same_as_parsed(load_tree(tree_file).root, parsed)
 
 
-def test_xml_trees_run_the_same_episode(tmp_path: Path, backend, planner) -> None:
+def test_xml_trees_run_the_same_episode(tmp_path: Path, convex_backend, planner) -> None:
     """singulate_first from XML, through our reader and through py_trees' parser, does what
-    the YAML tree does on generate_heap(5, seed=2) (tests/test_episodes.py)."""
+    the YAML tree does on the convex set's generate_heap(5, seed=2) (tests/test_episodes.py)."""
+    backend = convex_backend
     from bt_search.language.loaded import LoadedTree
     from bt_search.run.episode import run_episode
 

@@ -13,9 +13,17 @@ from bt_search.language.loader import load_tree
 from bt_search.run.episode import run_episode
 
 S, J = "suction", "parallel_jaw"
-# what each tree does on generate_heap(5, seed=2) (target: object 1) with seed 2: the
-# objects it grasps, in order, every grasp lifting its object. Failure modes, pushes and
-# step limits are forced on hand-built heaps in test_episode_outcomes.py.
+
+
+@pytest.fixture(scope="module")
+def backend(convex_backend):
+    """The convex set's bin: the expected episodes below were found on its heaps."""
+    return convex_backend
+
+
+# what each tree does on the convex set's generate_heap(5, seed=2) (target: object 1) with
+# seed 2: the objects it grasps, in order, every grasp lifting its object. Failure modes,
+# pushes and step limits are forced on hand-built heaps in test_episode_outcomes.py.
 EXPECTED = {
     "random": [(S, 4), (S, 2), (J, 3), (J, 1)],
     "preempted_random": [(S, 4), (S, 2), (J, 1)],
@@ -96,9 +104,9 @@ def _run_json(*args: str) -> dict:
 
 
 def test_same_seed_same_json_apart_from_timing(tmp_path):
-    # Random on this heap grasps all five objects in the order its seeded shuffles give,
-    # so the episode consumes randomness at every step
-    args = (str(TREES / "random.yaml"), "--heap-size", "5", "--seed", "9")
+    # Random on this convex-set heap grasps all five objects in the order its seeded
+    # shuffles give, so the episode consumes randomness at every step
+    args = (str(TREES / "random.yaml"), "--heap-size", "5", "--seed", "9", "--objects", "convex")
     a, b = _run_json(*args), _run_json(*args)
     for d in (a, b):
         d.pop("timing")

@@ -98,10 +98,11 @@ def test_weights_that_do_not_fit_are_a_one_line_error(tmp_path, capsys):
 # -- the recognizer -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def scenes():
-    """Two image-only observations of different heaps (different targets) and the
-    masks of each one's visible objects."""
+    """Two image-only observations of different heaps (different targets) of the convex
+    set, which the shipped recognizer was trained on, and the masks of each one's visible
+    objects."""
     out = []
-    with PybulletBackend(perception="image", target_views=5) as b:
+    with PybulletBackend(perception="image", target_views=5, object_set="convex") as b:
         for seed in (3, 5):
             b.generate_heap(6, seed)
             obs = b.observe_with_truth()

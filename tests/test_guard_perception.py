@@ -21,7 +21,9 @@ from primitives.types import ObjectMask
 
 @pytest.fixture(scope="module")
 def image_backend():
-    b = PybulletBackend(perception="image", target_views=5)
+    """The image-only bin on the convex set: the shipped segmenter was trained on its heaps
+    (on the concave set it splits some objects in two, issue 21)."""
+    b = PybulletBackend(perception="image", target_views=5, object_set="convex")
     yield b
     b.close()
 

@@ -14,9 +14,11 @@ from bt_search import generate_heaps, save_heaps
 
 @pytest.fixture(scope="module")
 def heap_file(backend, tmp_path_factory) -> Path:
+    """Two heaps of the default set, in a file that names it (as ``heaps generate``'s)."""
     heaps = generate_heaps(backend, size=3, count=2, seed=5)
     path = tmp_path_factory.mktemp("heaps") / "h.jsonl"
-    return save_heaps(path, heaps, {"heap_size": 3, "seed": 5, "backend": "pybullet"})
+    meta = {"heap_size": 3, "seed": 5, "backend": "pybullet"}
+    return save_heaps(path, heaps, {**meta, "object_set": backend.object_set_stamp()})
 
 
 def _broken(heap_file: Path, tmp_path: Path, line: int, edit) -> Path:

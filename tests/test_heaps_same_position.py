@@ -21,10 +21,15 @@ TREE = str(ROOT / "trees" / "largest_first.yaml")
 
 
 @pytest.fixture(scope="module")
-def heap_file(backend, tmp_path_factory) -> Path:
+def heap_file(convex_backend, tmp_path_factory) -> Path:
+    """Two heaps of the convex set, in a file that names it (as ``heaps generate``'s): two
+    convex models cannot share a position (concave ones may: a ring's centre lies in its
+    hole, tests/test_heaps_concave_share.py)."""
+    backend = convex_backend
     heaps = generate_heaps(backend, size=3, count=2, seed=5)
     path = tmp_path_factory.mktemp("heaps") / "h.jsonl"
-    return save_heaps(path, heaps, {"heap_size": 3, "seed": 5, "backend": "pybullet"})
+    meta = {"heap_size": 3, "seed": 5, "backend": "pybullet"}
+    return save_heaps(path, heaps, {**meta, "object_set": backend.object_set_stamp()})
 
 
 def _stacked(heap_file: Path, tmp_path: Path, offset: float = 0.0) -> tuple[Path, dict]:

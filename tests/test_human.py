@@ -153,8 +153,9 @@ def test_choose_token_rule(tmp_path):
 
 def test_terminal_supervisor_through_stdin():
     """Typed-ahead answers: a push on object 0, an id that is not visible (rejected, so the
-    leaf asks again), then q gives up."""
-    cmd = CLI + ["run", str(TREE), "--heap-size", "5", "--seed", "1", "--supervisor", "terminal"]
+    leaf asks again), then q gives up (on a heap of the convex set, whose target is 4)."""
+    cmd = CLI + ["run", str(TREE), "--heap-size", "5", "--seed", "1", "--objects", "convex"]
+    cmd += ["--supervisor", "terminal"]
     done = subprocess.run(
         cmd + ["--json"], cwd=ROOT, input="0 push\n99 grasp\nq\n", capture_output=True,
         text=True, timeout=60,
@@ -402,9 +403,10 @@ def test_a_drawn_region_in_chromium(tmp_path):
 
 
 def test_bench_with_a_scripted_supervisor(tmp_path, capsys):
-    """A bench of trees/human.yaml on 2 heaps with the scripted clicker: every episode is
-    the one ``run --supervisor script:...`` gives on that heap; page and terminal (and no
-    supervisor at all) are one-line usage errors."""
+    """A bench of trees/human.yaml on 2 heaps of the convex set (where the clicker
+    succeeds on both) with the scripted clicker: every episode is the one ``run
+    --supervisor script:...`` gives on that heap; page and terminal (and no supervisor at
+    all) are one-line usage errors."""
     from bt_search.cli import main
     from bt_search.study.datasets import heap_seed
     from bt_search.study.results import RESULTS, read_results
@@ -412,6 +414,7 @@ def test_bench_with_a_scripted_supervisor(tmp_path, capsys):
     script = "script:largest_visible_target_first"
     out = tmp_path / "bench"
     args = ["bench", str(TREE), "--heap-size", "5", "--count", "2", "--seed", "1"]
+    args += ["--objects", "convex"]
     assert main(args + ["--workers", "1", "--supervisor", script, "--out", str(out),
                         "--trace-first", "1"]) == 0  # fmt: skip
     err = capsys.readouterr().err
@@ -421,7 +424,7 @@ def test_bench_with_a_scripted_supervisor(tmp_path, capsys):
     for r in records:
         seed = heap_seed(1, r["index"])
         assert main(["run", str(TREE), "--heap-size", "5", "--seed", str(seed),
-                     "--supervisor", script, "--json"]) == 0  # fmt: skip
+                     "--objects", "convex", "--supervisor", script, "--json"]) == 0  # fmt: skip
         alone = json.loads(capsys.readouterr().out)
         assert r["success"] and r["n_actions"] >= 1
         assert r["steps"] == alone["steps"] and r["success"] == alone["success"]

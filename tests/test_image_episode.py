@@ -72,13 +72,18 @@ def test_an_image_only_episode_uses_no_ground_truth(no_mesh_planning, grasp_cach
 
 
 def test_run_with_image_perception_from_the_command_line(capsys, tmp_path):
+    # on the default (concave) set: the networks trained on the convex one still run it
     tree = str(TREES / "largest_first_push.yaml")
     args = ["--heap-size", "6", "--seed", "3", "--perception", "image", "--split", "test"]
     assert main(["run", tree, *args, "--json", "--out", str(tmp_path)]) == 0
     record = json.loads(capsys.readouterr().out)
     assert record["n_actions"] >= 1 and record["timing"]["perception"] > 0
     # the record names its models; the pictures show the tree's own segmentation
-    assert record["backend_options"] == {"perception": "image", "split": "test"}
+    assert record["backend_options"] == {
+        "perception": "image",
+        "split": "test",
+        "object_set": "concave",
+    }
     assert set(record["models"]) == {"segmenter", "recognizer", "gqcnn-pj", "gqcnn-suction"}
     assert all(record["models"].values())
     saved = json.loads((tmp_path / "result.json").read_text())

@@ -111,6 +111,8 @@ def test_segmentation_data_are_seeded_and_train_writes_a_checkpoint(tmp_path, ca
     assert np.array_equal(za["x"], zb["x"]) and np.array_equal(za["labels"], zb["labels"])
     meta = json.loads((tmp_path / "a" / "meta.json").read_text())
     assert meta["split"] == "train" and meta["kind"] == "segmentation"
+    # without --objects: the set the shipped models were trained on, not the bin's default
+    assert meta["object_set"]["name"] == "convex"
     capsys.readouterr()
     ckpt = tmp_path / "seg.pt"
     assert main(["train", "segmenter", "--data", str(tmp_path / "a"), "--epochs", "6",
@@ -120,6 +122,7 @@ def test_segmentation_data_are_seeded_and_train_writes_a_checkpoint(tmp_path, ca
     from primitives.learned.segmenter import load_segmenter
 
     model = load_segmenter(ckpt)
+    assert model.meta["data"]["object_set"] == meta["object_set"]  # what eval tests it on
     obs_x = za["x"][0].astype(np.float32)
     assert obs_x.shape[0] == 3
     import torch
@@ -150,10 +153,20 @@ def test_missing_and_corrupt_checkpoints_are_one_line_errors(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and str(path) in err and words in err
 
 
+def test_eval_checks_its_object_set_before_any_scene(capsys):
+    assert main(["eval", "segmenter", "--count", "1", "--objects", "concav"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "bt-search: error: unknown object set 'concav' (known: convex, concave);"
+        " did you mean 'concave'?\n"
+    )
+
+
 def test_the_shipped_segmenter_beats_the_classical_baseline():
     from bt_search.learning.segmentation import evaluate
 
     m = evaluate("segmenter", 4, 2026, None)  # models/segmenter.pt on 4 test-split scenes
-    assert m["split"] == "test" and m["scenes"] == 4
+    # of the set it was trained on: it records none, so the convex set's
+    assert m["split"] == "test" and m["scenes"] == 4 and m["objects"] == "convex"
     assert m["ap50"] > m["baseline_ap50"] + 0.05
     assert m["ap50"] >= 0.8

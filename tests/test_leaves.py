@@ -15,6 +15,13 @@ S = py_trees.common.Status
 BB = py_trees.blackboard.Blackboard
 
 
+@pytest.fixture(scope="module")
+def backend(convex_backend):
+    """The convex set's bin: the objects and statuses expected below were found on its
+    heaps (generate_heap with the seeds given)."""
+    return convex_backend
+
+
 def make(name: str, backend=None, planner=None, **args):
     leaf = get_leaf(name)(**args)
     leaf.setup(backend=backend, planner=planner)

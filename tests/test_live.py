@@ -20,7 +20,7 @@ from urllib.parse import urlsplit
 
 import pytest
 from conftest import ROOT
-from test_replay import SEED, TREE, _chromium, _Nodes
+from test_replay import OBJECTS, SEED, TREE, _chromium, _Nodes
 
 from bt_search.cli import main
 from bt_search.watch.live import LiveServer
@@ -85,7 +85,8 @@ def _listening(port: int) -> list[str]:
 def test_live_page_follows_the_episode(tmp_path):
     trace_dir = tmp_path / "t"
     cmd = [sys.executable, "-c", SLOW_CLI, "run", str(TREE), "--heap-size", "5"]
-    cmd += ["--seed", SEED, "--trace", str(trace_dir), "--watch", "--watch-hold", str(HOLD)]
+    cmd += ["--seed", SEED, *OBJECTS, "--trace", str(trace_dir)]
+    cmd += ["--watch", "--watch-hold", str(HOLD)]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -142,8 +143,8 @@ def test_live_page_follows_the_episode(tmp_path):
 
 def test_watch_text_prints_every_tick(tmp_path, capsys):
     trace_dir = tmp_path / "t"
-    args = ["run", str(TREE), "--heap-size", "5", "--seed", SEED, "--trace", str(trace_dir)]
-    assert main([*args, "--watch", "text"]) == 0
+    args = ["run", str(TREE), "--heap-size", "5", "--seed", SEED, *OBJECTS]
+    assert main([*args, "--trace", str(trace_dir), "--watch", "text"]) == 0
     out = capsys.readouterr().out
     t = load_trace(trace_dir)
     assert out.count("--- tick ") == len(t.ticks) == 5  # not a terminal: appended frames

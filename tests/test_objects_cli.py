@@ -31,10 +31,19 @@ def test_objects_lists_a_sets_models_as_json(capsys):
     assert d["concave"] == 3 and d["concave_fraction"] == 1.0
 
 
-def test_objects_lists_the_default_convex_set_as_a_table(capsys):
+def test_objects_lists_the_default_concave_set_as_a_table(capsys):
     assert main(["objects", "--limit", "2", "--split", "test"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].split()[:2] == ["key", "split"]
+    assert len(lines) == 4 and all(" test " in ln for ln in lines[1:3])
+    assert lines[1].split()[0].startswith("concave/bowl_") and lines[1].split()[-1] == "12"
+    assert float(lines[1].split()[-2]) <= 0.85  # a bowl: far from its hull
+    assert lines[-1].startswith("concave: 2 of ") and "2 (100%)" in lines[-1]
+
+
+def test_objects_lists_the_convex_set_by_name(capsys):
+    assert main(["objects", "--objects", "convex", "--limit", "2", "--split", "test"]) == 0
+    lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 4 and all(" test " in ln for ln in lines[1:3])
     assert lines[1].split()[-1] == "1" and lines[1].split()[-2] == "1.00"  # a hull: 1 part
     assert lines[-1].startswith("convex: 2 of ") and "0 (0%)" in lines[-1]

@@ -18,8 +18,11 @@ from backends.pybullet.camera import amodal_mask
 from backends.pybullet.decomposition import inside_parts
 from backends.pybullet.objects import (
     CONCAVE_THRESHOLD,
+    DEFAULT_OBJECT_SET,
+    UNSTAMPED_OBJECT_SET,
     ConcaveObjectSet,
     ObjectSet,
+    default_object_set,
     object_set,
 )
 from primitives.geometry import RayMesh, quat_to_matrix
@@ -58,10 +61,11 @@ def _resting_height(model, quat) -> float:
     return -float((np.asarray(model.mesh.vertices) @ R.T)[:, 2].min())
 
 
-def test_convex_set_stays_the_default_and_the_concave_one_is_there_by_name():
-    assert object_set() is ObjectSet.default()
-    assert object_set("convex") is ObjectSet.default()
-    assert object_set("concave").name == "concave"
+def test_the_concave_set_is_the_default_and_the_convex_one_is_there_by_name():
+    assert object_set() is default_object_set() is ConcaveObjectSet.default()
+    assert object_set().name == DEFAULT_OBJECT_SET == "concave"
+    assert object_set("convex") is ObjectSet.default() and ObjectSet.default().name == "convex"
+    assert UNSTAMPED_OBJECT_SET == "convex"  # a heap file or record that names no set
     with pytest.raises(ValueError, match=r"unknown object set 'concav'.*did you mean 'concave'"):
         object_set("concav")
 

@@ -76,7 +76,7 @@ def test_a_heap_file_records_the_object_set_it_was_drawn_from(concave_heaps):
 
 def test_loading_heaps_into_another_object_set_is_refused_naming_both(concave_heaps):
     ds = load_heaps(concave_heaps)
-    convex = get_backend("pybullet")
+    convex = get_backend("pybullet", object_set="convex")
     try:
         with pytest.raises(DatasetError) as e:
             check_heaps(ds, convex)
@@ -94,6 +94,21 @@ def test_loading_heaps_into_another_object_set_is_refused_naming_both(concave_he
         same.close()
 
 
+def test_without_objects_heaps_and_runs_are_drawn_from_the_concave_set(capsys, tmp_path):
+    concave = object_set("concave")
+    heaps = tmp_path / "default.jsonl"
+    argv = ["heaps", "generate", "--size", "2", "--count", "1", "--workers", "1"]
+    code, _, err = _run(capsys, [*argv, "--out", str(heaps)])
+    assert code == 0, err
+    assert _header(heaps)["object_set"] == {"name": "concave", "digest": concave.digest()}
+    assert all(k in concave for k in load_heaps(heaps)[0].models)
+    code, out, err = _run(capsys, ["run", TREE, "--heap-size", "2", "--seed", "1", "--json"])
+    assert code == 0, err
+    run = json.loads(out)
+    assert run["backend_options"] == {"object_set": "concave"}
+    assert run["heap_size"] == 2 and run["n_actions"] >= 1
+
+
 def test_a_file_without_a_stamp_is_the_convex_sets_and_reproduces_its_records(capsys):
     heaps = STUDY / "heaps_n10.jsonl.gz"
     with gzip.open(heaps, "rt") as f:
@@ -102,7 +117,7 @@ def test_a_file_without_a_stamp_is_the_convex_sets_and_reproduces_its_records(ca
     code, out, err = _run(capsys, argv)
     assert code == 0, err
     run = json.loads(out)
-    assert "backend_options" not in run  # the default set: nothing added to the record
+    assert "backend_options" not in run  # the convex set: nothing added, as in its records
     with gzip.open(STUDY / "results.jsonl.gz", "rt") as f:
         for line in f:
             rec = json.loads(line)
@@ -198,15 +213,29 @@ def test_a_bad_objects_is_one_line_exit_2(command, objects, says, capsys, tmp_pa
 def test_a_bench_resume_with_another_object_set_is_refused(capsys, tmp_path):
     out = tmp_path / "bench"
     argv = ["bench", TREE, "--heap-size", "2", "--count", "1", "--workers", "1", "--out", str(out)]
-    code, _, err = _run(capsys, [*argv, "--objects", "concave"])
+    code, _, err = _run(capsys, argv)  # no --objects: the default set, concave
     assert code == 0, err
     (record,) = [json.loads(line) for line in (out / RESULTS).read_text().splitlines()]
     assert record["object_set"] == {"name": "concave", "digest": object_set("concave").digest()}
     assert record["backend_options"] == {"object_set": "concave"}
     before = (out / RESULTS).read_bytes()
-    for other in ([], ["--objects", "convex"]):
-        code, _, err = _run(capsys, [*argv, *other])
-        assert code == 2 and len(err.splitlines()) == 1, err
-        assert "ran there with object set 'concave' (digest" in err
-        assert "this command gives object set 'convex'" in err
-        assert (out / RESULTS).read_bytes() == before
+    code, _, err = _run(capsys, [*argv, "--objects", "concave"])  # the same set, named
+    assert code == 0 and (out / RESULTS).read_bytes() == before, err
+    code, _, err = _run(capsys, [*argv, "--objects", "convex"])
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert "ran there with object set 'concave' (digest" in err
+    assert "this command gives object set 'convex'" in err
+    assert (out / RESULTS).read_bytes() == before
+    # a bench of the convex set, whose records name no set (as every one before the stamp),
+    # is not resumed by a command without --objects
+    convex = tmp_path / "convex"
+    argv = [*argv[:-1], str(convex)]
+    code, _, err = _run(capsys, [*argv, "--objects", "convex"])
+    assert code == 0, err
+    (record,) = [json.loads(line) for line in (convex / RESULTS).read_text().splitlines()]
+    assert "object_set" not in record and "backend_options" not in record
+    before = (convex / RESULTS).read_bytes()
+    code, _, err = _run(capsys, argv)
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert "ran there with object set 'convex'; this command gives object set 'concave'" in err
+    assert (convex / RESULTS).read_bytes() == before

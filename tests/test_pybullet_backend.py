@@ -17,7 +17,9 @@ from primitives.types import ParallelJawGrasp, Push, SuctionGrasp
 
 @pytest.fixture(scope="module")
 def pb() -> PybulletBackend:
-    b = PybulletBackend()
+    """The bin on the convex set: the models, poses and outcomes below are its (a convex
+    model's mesh is its hull; random_urdfs/042 is a key of that set)."""
+    b = PybulletBackend(object_set="convex")
     yield b
     b.close()
 
@@ -74,7 +76,7 @@ def test_heap_size_errors(pb: PybulletBackend) -> None:
 
 def test_heap_generation_is_deterministic(pb: PybulletBackend) -> None:
     a = pb.generate_heap(5, seed=11)
-    other = PybulletBackend()  # a second world in the same process
+    other = PybulletBackend(object_set="convex")  # a second world in the same process
     try:
         b = other.generate_heap(5, seed=11)
         c = other.generate_heap(5, seed=12)

@@ -19,8 +19,10 @@ from bt_search.watch.trace import NOT_TICKED, load_trace
 
 CHROMIUM = Path("/usr/bin/chromium")
 TREE = TREES / "largest_first_push.yaml"
-# five objects (heap 1 of test_traces.py's dataset): grasp, grasp, push, grasp; 5 ticks
+# five objects of the convex set (heap 1 of test_traces.py's dataset): grasp, grasp, push,
+# grasp; 5 ticks
 SEED = "457190280"
+OBJECTS = ["--objects", "convex"]
 ROOT_ID = "largest_first_push.yaml:10:3"
 EXTRACTED_ID = "largest_first_push.yaml:11:7"
 PLAN_GRASP_ID = "largest_first_push.yaml:24:19"
@@ -33,7 +35,8 @@ def page(tmp_path_factory) -> tuple[Path, Path]:
     """(trace folder, replay page) of one traced episode."""
     tmp = tmp_path_factory.mktemp("replay")
     trace, html = tmp / "t", tmp / "episode.html"
-    assert main(["run", str(TREE), "--heap-size", "5", "--seed", SEED, "--trace", str(trace)]) == 0
+    args = ["run", str(TREE), "--heap-size", "5", "--seed", SEED, *OBJECTS]
+    assert main([*args, "--trace", str(trace)]) == 0
     assert main(["replay", str(trace), "-o", str(html)]) == 0
     return trace, html
 

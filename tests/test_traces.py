@@ -32,9 +32,16 @@ def _stable(record: dict) -> dict:
 
 
 @pytest.fixture(scope="module")
+def backend(convex_backend):
+    """The convex set's bin: the episode described below was found on its heaps (and its
+    records name no set, as a trace's result does not)."""
+    return convex_backend
+
+
+@pytest.fixture(scope="module")
 def heap_file(backend, tmp_path_factory) -> Path:
-    """Two generated heaps of five, saved as a dataset (seed 3: on heap 1 Largest-First +
-    Pushing grasps, pushes and grasps the target, 4 actions)."""
+    """Two generated heaps of five of the convex set, saved as a dataset (seed 3: on heap 1
+    Largest-First + Pushing grasps, pushes and grasps the target, 4 actions)."""
     heaps = [backend.generate_heap(SIZE, heap_seed(DATASET_SEED, i)) for i in range(2)]
     path = tmp_path_factory.mktemp("heaps") / "five.jsonl"
     return bt_search.save_heaps(path, heaps, dataset_meta(backend, SIZE, DATASET_SEED))

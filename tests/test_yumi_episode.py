@@ -52,7 +52,10 @@ class TopSuctionPlanner(GraspPlanner):
 
 @pytest.fixture()
 def vc():
-    v = VirtualController(heap_size=6, seed=3).start()
+    """The virtual controller over the convex set's heap of 6 (seed 3): the image-only
+    tree's episode below was found on it, and the shipped networks were trained on that
+    set."""
+    v = VirtualController(heap_size=6, seed=3, object_set="convex").start()
     yield v
     v.shutdown()
 

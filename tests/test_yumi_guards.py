@@ -56,7 +56,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.fixture()
 def vc():
-    v = VirtualController(heap_size=6, seed=3).start()
+    """The virtual controller over the convex set's heap of 6 (seed 3): the actions and
+    outcomes below were found on it."""
+    v = VirtualController(heap_size=6, seed=3, object_set="convex").start()
     yield v
     v.shutdown()
 
@@ -131,7 +133,7 @@ DESCEND = 9  # requests 1-6 connect; then GripperMove, MoveL above the start, Mo
 
 def _push_with_a_late_reply(tmp_path: Path, late_s: float):
     vc = VirtualController(
-        heap_size=6, seed=3, faults=(Fault("slow", DESCEND),), slow_s=late_s
+        heap_size=6, seed=3, faults=(Fault("slow", DESCEND),), slow_s=late_s, object_set="convex"
     ).start()
     backend = YumiBackend(
         robot=vc.robot_address, camera=vc.camera_address, cell=_fast_cell(tmp_path)
@@ -337,7 +339,9 @@ def test_a_dry_run_counts_its_plans_per_episode(vc):
 
 def test_a_grasp_that_loses_its_object_on_the_way_is_dropped():
     # suction on object 0's top lifts it; the 13th request (over the drop bin) loses it
-    vc = VirtualController(heap_size=6, seed=3, faults=(Fault("lose", 13),)).start()
+    vc = VirtualController(
+        heap_size=6, seed=3, object_set="convex", faults=(Fault("lose", 13),)
+    ).start()
     backend = YumiBackend(robot=vc.robot_address, camera=vc.camera_address)
     try:
         backend.reset(RobotHeap(6))
@@ -354,7 +358,7 @@ def test_a_grasp_that_loses_its_object_on_the_way_is_dropped():
 
 
 def test_one_action_at_a_time_and_a_cancel_sends_no_further_step():
-    vc = VirtualController(heap_size=6, seed=3, time_scale=0.05).start()
+    vc = VirtualController(heap_size=6, seed=3, object_set="convex", time_scale=0.05).start()
     backend = YumiBackend(robot=vc.robot_address, camera=vc.camera_address)
     try:
         backend.reset(RobotHeap(6))
@@ -380,7 +384,9 @@ def test_a_waits_timeout_is_its_length_plus_the_reply_timeout(tmp_path):
     d["timeouts"]["reply"] = 0.4
     cell = tmp_path / "cell.yaml"
     cell.write_text(yaml.safe_dump(d))
-    vc = VirtualController(heap_size=6, seed=3, faults=(Fault("slow", 10),), slow_s=0.9).start()
+    vc = VirtualController(
+        heap_size=6, seed=3, object_set="convex", faults=(Fault("slow", 10),), slow_s=0.9
+    ).start()
     backend = YumiBackend(robot=vc.robot_address, camera=vc.camera_address, cell=cell)
     try:
         backend.reset(RobotHeap(6))

@@ -33,7 +33,9 @@ PUSH_TREE = str(TREES / "yumi_push.yaml")
 
 @pytest.fixture()
 def vc():
-    v = VirtualController(heap_size=6, seed=3).start()
+    """The virtual controller over the convex set's heap of 6 (seed 3): the actions and
+    outcomes below were found on it."""
+    v = VirtualController(heap_size=6, seed=3, object_set="convex").start()
     yield v
     v.shutdown()
 
@@ -121,7 +123,7 @@ def test_dry_run_usage_errors(capsys):
 def test_a_robot_runs_heading_shows_no_seed_and_its_timing_shows_the_motion(capsys):
     # moves at 0.15 of their real duration: two pushes take longer than the 4N + 20 ticks
     # of a simulated episode would last (N = 2): a robot's run is paced by its arm instead
-    v = VirtualController(heap_size=6, seed=3, time_scale=0.15).start()
+    v = VirtualController(heap_size=6, seed=3, object_set="convex", time_scale=0.15).start()
     try:
         args = ["--robot", v.robot_address, "--camera", v.camera_address, "--seed", "5"]
         assert main(["run", PUSH_TREE, "--backend", "yumi", "--heap-size", "2", *args]) == 0
@@ -138,7 +140,7 @@ def test_a_robot_runs_heading_shows_no_seed_and_its_timing_shows_the_motion(caps
 
 def test_motion_has_its_own_timer_and_is_not_the_trees_time(grasp_cache):
     # moves at 1/20 of their real duration: the arm's time is what the episode waits for
-    v = VirtualController(heap_size=6, seed=3, time_scale=0.05).start()
+    v = VirtualController(heap_size=6, seed=3, object_set="convex", time_scale=0.05).start()
     backend = YumiBackend(robot=v.robot_address, camera=v.camera_address)
     try:
         result = run_episode(load_tree(PUSH_TREE), backend, RobotHeap(6), 0)
@@ -178,7 +180,9 @@ def test_each_new_client_starts_on_the_heap_afresh(vc, tmp_path, grasp_cache):
 
 
 def test_keep_bin_keeps_what_the_last_client_left(capsys):
-    v = VirtualController(heap_size=6, seed=3, keep_bin=True, log=print).start()
+    v = VirtualController(
+        heap_size=6, seed=3, object_set="convex", keep_bin=True, log=print
+    ).start()
     try:
         runs = []
         for _ in range(2):

@@ -32,11 +32,12 @@ from backends.pybullet.heaps import (
     generate_heap,
     max_heap_size,
 )
-from backends.pybullet.objects import ObjectSet, SplitQuery
+from backends.pybullet.objects import ObjectSet, SplitQuery, default_object_set
 from backends.pybullet.rollouts import RolloutConfig
 from backends.pybullet.sensor import SensorNoise
 from backends.pybullet.views import render_target_views
 from backends.pybullet.world import PhysicsConfig, World
+from primitives.geometry import quat_to_matrix
 from primitives.types import (
     Action,
     BinGeometry,
@@ -71,7 +72,8 @@ class PybulletBackend:
     ``object_set``: the set heaps are drawn from, an :class:`ObjectSet` or what
     ``--objects`` takes (a set's name, or a folder, mesh file or manifest of the user's,
     :func:`~backends.pybullet.user_objects.open_object_set`; a bad one is a ValueError
-    with one line naming the file); default the ``convex`` set (:meth:`ObjectSet.default`).
+    with one line naming the file); default the ``concave`` set
+    (:data:`~backends.pybullet.objects.DEFAULT_OBJECT_SET`).
     :meth:`object_set_stamp` names it, as heap files record it. ``bin`` the bin geometry;
     ``width`` x ``height`` the image size (pixels); ``split`` which models heaps are drawn
     from ("train", "test" or "all"). ``timers`` accumulates wall seconds spent in
@@ -113,7 +115,9 @@ class PybulletBackend:
             from backends.pybullet.user_objects import open_object_set
 
             object_set = open_object_set(object_set, bin=bin)
-        self.object_set = object_set if object_set is not None else ObjectSet.default()
+        if object_set is None:
+            object_set = default_object_set()
+        self.object_set = object_set
         self.object_set.keys(split)  # validates the split name
         self.bin = bin
         self.split: SplitQuery = split
@@ -201,7 +205,10 @@ class PybulletBackend:
         if len(poses) != len(models):
             raise ValueError(f"{len(models)} models but {len(poses)} poses")
         check_heap_size(len(models), self.max_heap_size)
-        check_positions_apart(models, poses)
+        for key in models:
+            if key not in self.object_set:
+                raise ValueError(f"unknown object model {key!r} in heap")
+        check_positions_apart(models, poses, self._solid_contains(models, poses))
         t0 = time.perf_counter()
         r0 = self.timers["rendering"]
         self._build(models, poses)
@@ -211,6 +218,19 @@ class PybulletBackend:
         self.timers["physics"] += time.perf_counter() - t0 - (self.timers["rendering"] - r0)
         self.reset(heap)
         return heap
+
+    def _solid_contains(self, models: Sequence[str], poses: np.ndarray):
+        """``contains(i, point)``: whether the world ``point`` lies inside object ``i``'s
+        solid (its convex parts) at ``poses[i]``."""
+        from backends.pybullet.decomposition import inside_parts
+
+        def contains(i: int, point: np.ndarray) -> bool:
+            R = quat_to_matrix(poses[i][3:])
+            local = (np.asarray(point, dtype=float) - poses[i][:3]) @ R
+            parts = self.object_set.model(models[i]).convex_parts
+            return bool(inside_parts(local[None, :], parts)[0])
+
+        return contains
 
     def _build(self, models: Sequence[str], poses: np.ndarray) -> None:
         for key in models:

@@ -11,7 +11,7 @@ bit for bit (pybullet is deterministic for the same sequence of calls).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,38 +19,72 @@ import numpy as np
 import pybullet as p
 
 from backends.pybullet.camera import Camera, render_frame
-from backends.pybullet.objects import ObjectSet, SplitQuery
+from backends.pybullet.objects import ObjectSet, SplitQuery, default_object_set
 from backends.pybullet.world import PhysicsConfig, World
 
 HEAP_FORMAT = "bt_search.heap/1"
 SAME_POSITION_TOLERANCE = 0.001
 """Centres of mass closer than this (m) are one position: two objects cannot rest there.
 
-No generated heap comes near it (the closest centres in the 3000 heaps of
-``results/paper_study`` are 16 mm apart, and the thinnest model of the default set is
-15 mm thick), so a heap with such a pair was written by hand or by a bug, and its
-objects would be thrown apart by the physics at the first step."""
+No generated heap of convex models comes near it (the closest centres in the 3000 heaps
+of the convex set's study, ``results/paper_study_convex``, are 16 mm apart, and the
+smallest extent of every model of either built-in set is at least 15 mm), so a heap with
+such a pair was written by hand or by a bug, and its objects would be thrown apart by the
+physics at the first step. A concave model's centre of mass may lie outside its solid
+(a ring's, in its hole) with another object resting there: :func:`check_positions_apart`
+allows that."""
+
+
+CONVEX_KEYS = ("random_urdfs/", "procedural/")
+"""Key prefixes of convex models (the convex set's, and the convex families of the concave
+set): two of them cannot share a centre of mass without overlapping."""
 
 
 def coincident_objects(
-    poses: np.ndarray, tolerance: float = SAME_POSITION_TOLERANCE
+    poses: np.ndarray,
+    tolerance: float = SAME_POSITION_TOLERANCE,
+    may_share: Callable[[int, int], bool] | None = None,
 ) -> tuple[int, int, float] | None:
     """The first pair (i, j, distance m), i < j, of objects whose positions ((N,7) or
-    (N,3) rows) are within ``tolerance`` of each other, or None."""
+    (N,3) rows) are within ``tolerance`` of each other and that ``may_share(i, j)`` does
+    not allow to (default: no pair may), or None."""
     xyz = np.asarray(poses, dtype=np.float64).reshape(len(poses), -1)[:, :3]
     if len(xyz) < 2:
         return None
     d = np.sqrt(np.sum((xyz[:, None, :] - xyz[None, :, :]) ** 2, axis=2))
-    i, j = np.nonzero(np.triu(d <= tolerance, k=1))
-    if len(i) == 0:
-        return None
-    return int(i[0]), int(j[0]), float(d[i[0], j[0]])
+    for i, j in zip(*np.nonzero(np.triu(d <= tolerance, k=1)), strict=True):
+        if may_share is None or not may_share(int(i), int(j)):
+            return int(i), int(j), float(d[i, j])
+    return None
 
 
-def check_positions_apart(models: Sequence[str], poses: np.ndarray) -> None:
+def check_positions_apart(
+    models: Sequence[str],
+    poses: np.ndarray,
+    contains: Callable[[int, np.ndarray], bool] | None = None,
+) -> None:
     """Raise ValueError naming the two objects if two of them are at the same position
-    (within :data:`SAME_POSITION_TOLERANCE`)."""
-    pair = coincident_objects(poses)
+    (within :data:`SAME_POSITION_TOLERANCE`) where they cannot both be.
+
+    A concave object's centre of mass may lie outside its solid (a ring's lies in its
+    hole), and another object may rest there. So a pair is refused where the point between
+    their centres lies inside both solids (``contains(i, point)``: whether the world
+    ``point`` lies in object ``i``), or, without ``contains`` (a :class:`Heap` knows its
+    models only by key), where both are convex models (:data:`CONVEX_KEYS`), whose
+    centres lie inside them."""
+    xyz = np.asarray(poses, dtype=np.float64).reshape(len(poses), -1)[:, :3]
+    if contains is not None:
+
+        def may_share(i: int, j: int) -> bool:
+            mid = (xyz[i] + xyz[j]) / 2
+            return not (contains(i, mid) and contains(j, mid))
+
+    else:
+
+        def may_share(i: int, j: int) -> bool:
+            return not (models[i].startswith(CONVEX_KEYS) and models[j].startswith(CONVEX_KEYS))
+
+    pair = coincident_objects(poses, may_share=may_share)
     if pair is None:
         return
     i, j, dist = pair
@@ -339,7 +373,7 @@ def generate_heap(
             )
         finally:
             tmp.close()
-    object_set = object_set if object_set is not None else ObjectSet.default()
+    object_set = object_set if object_set is not None else default_object_set()
     camera = camera if camera is not None else Camera.overhead(world.bin)
     cfg = config if config is not None else HeapConfig()
     rng = np.random.default_rng(seed)

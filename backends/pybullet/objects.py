@@ -851,8 +851,14 @@ OBJECT_SETS: dict[str, Callable[[], ObjectSet]] = {
     "convex": ObjectSet.default,
     "concave": ConcaveObjectSet.default,
 }
-"""The object sets by name; ``convex`` is the default (the committed study's)."""
-DEFAULT_OBJECT_SET = "convex"
+"""The object sets by name."""
+DEFAULT_OBJECT_SET = "concave"
+"""The set heaps are drawn from when none is named: real shapes (issue 20; the study in
+``results/paper_study/``)."""
+UNSTAMPED_OBJECT_SET = "convex"
+"""The set of a heap file or bench record that names none: every one written before heap
+files named their set was drawn from the convex set (``results/paper_study_convex/``), and
+records of the convex set still name none, so that they resume those."""
 
 
 def object_set(name: str = DEFAULT_OBJECT_SET) -> ObjectSet:
@@ -869,3 +875,8 @@ def object_set(name: str = DEFAULT_OBJECT_SET) -> ObjectSet:
             f"unknown object set {name!r} (known: {', '.join(OBJECT_SETS)}){hint}"
         ) from None
     return make()
+
+
+def default_object_set() -> ObjectSet:
+    """The set heaps are drawn from when none is named (:data:`DEFAULT_OBJECT_SET`)."""
+    return object_set(DEFAULT_OBJECT_SET)

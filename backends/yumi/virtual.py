@@ -108,6 +108,8 @@ class VirtualController:
     past the last arm; 0: free ports, see :attr:`ports`). ``time_scale`` multiplies the
     moves' durations (1: real time; 0: as fast as the physics runs). ``exit_on_die``: the
     ``die`` fault ends the process (the command line tool) instead of closing its sockets.
+    ``object_set``: the set the heap is drawn from (what the pybullet backend's
+    ``object_set`` takes; default its default set).
     """
 
     def __init__(
@@ -123,6 +125,7 @@ class VirtualController:
         noisy: bool = True,
         keep_bin: bool = False,
         log=None,
+        object_set=None,
     ) -> None:
         self.cell = cell or load_cell()
         self.keep_bin = bool(keep_bin)
@@ -134,7 +137,11 @@ class VirtualController:
         self.exit_on_die = exit_on_die
         w, h = self.cell.camera_size
         self.sim = PybulletBackend(
-            bin=self.cell.bin, width=w, height=h, perception="image" if noisy else "ground_truth"
+            bin=self.cell.bin,
+            width=w,
+            height=h,
+            perception="image" if noisy else "ground_truth",
+            object_set=object_set,
         )
         cam_T = self.cell.T_world_camera
         if not np.allclose(cam_T, self.sim.camera.T_world_camera, atol=1e-6):

@@ -46,9 +46,10 @@ heap_size_arg = int_arg("heap size")  # its range is the backend's, checked with
 
 
 SPLITS = ("train", "test", "all")
-DEFAULT_OBJECTS = "convex"
-"""The object set when no ``--objects`` is given (``backends.pybullet.objects``'s default;
-named here so that every command need not import the backend to parse its flags)."""
+DEFAULT_OBJECTS = "concave"
+"""The object set when no ``--objects`` is given (``backends.pybullet.objects``'s
+DEFAULT_OBJECT_SET, named here so that every command need not import the backend to
+parse its flags)."""
 PERCEPTIONS = ("ground_truth", "image")
 
 
@@ -73,35 +74,38 @@ def add_backend_options(q: argparse.ArgumentParser, perception: bool = True) -> 
         )
 
 
-def add_objects_option(q: argparse.ArgumentParser) -> None:
+OBJECTS_HELP = (
+    "the object set heaps are drawn from: concave (the default; with heap files, the set "
+    "they name), convex, or a folder of meshes, a mesh file or a manifest of your own (see "
+    "docs/objects.md)"
+)
+
+
+def add_objects_option(q: argparse.ArgumentParser, help_text: str = OBJECTS_HELP) -> None:
     """``--objects SET``: the object set heaps are drawn from (the backend's
-    ``object_set``)."""
-    q.add_argument(
-        "--objects",
-        default=None,
-        metavar="SET",
-        help="the object set heaps are drawn from: convex (the default; with heap files, the "
-        "set they name), concave, or a folder of meshes, a mesh file or a manifest of your "
-        "own (see docs/objects.md)",
-    )
+    ``object_set``); ``help_text`` says what its default is."""
+    q.add_argument("--objects", default=None, metavar="SET", help=help_text)
 
 
 def backend_options(args: argparse.Namespace) -> dict:
     """The backend keyword arguments that ``add_backend_options`` collected (given ones;
-    ``--objects`` as ``object_set``, left out for the default set, so that a record made
-    with ``--objects convex`` is the one made without it)."""
+    ``--objects`` as ``object_set``, the default set when none is given). Only the
+    simulated bin draws heaps from an object set: another ``--backend`` gets
+    ``object_set`` only where ``--objects`` names one (and refuses it)."""
     options = {
         k: getattr(args, k) for k in ("split", "perception") if getattr(args, k, None) is not None
     }
-    return with_objects(options, getattr(args, "objects", None))
+    objects = getattr(args, "objects", None)
+    if objects is None and getattr(args, "backend", "pybullet") != "pybullet":
+        return options
+    return with_objects(options, objects)
 
 
 def with_objects(options: dict, spec: str | None) -> dict:
-    """``options`` with ``object_set=spec`` (none for None or the default set)."""
+    """``options`` with ``object_set=spec`` (the default set for None). Records leave the
+    convex set out (``bt_search.study.bench.recorded_options``)."""
     options = {k: v for k, v in options.items() if k != "object_set"}
-    if spec is not None and spec != DEFAULT_OBJECTS:
-        options["object_set"] = spec
-    return options
+    return {**options, "object_set": spec if spec is not None else DEFAULT_OBJECTS}
 
 
 def objects_for_heaps(args: argparse.Namespace, files: list[str]) -> dict:

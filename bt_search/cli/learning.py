@@ -5,7 +5,12 @@ bt-search data {segmentation,recognition,grasps} --count N --seed S --out DIR [-
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR --out FILE
                 [--epochs E] [--device cpu|cuda] [--seed S]
 bt-search eval {segmenter,recognizer,gqcnn-pj,gqcnn-suction} [--count N] [--seed S]
-               [--checkpoint FILE] [--json]
+               [--checkpoint FILE] [--objects SET] [--json]
+
+``data`` and ``eval`` draw their scenes from the convex set unless told otherwise: the set
+the shipped models were trained on (``eval``: the set the checkpoint's data were drawn
+from, which ``train`` records; convex for a checkpoint that records none), not the bin's
+concave default, until the models are retrained on it (issue 21).
 """
 
 from __future__ import annotations
@@ -35,12 +40,13 @@ def _checkpoint_errors(func):
 
 def cmd_data(args: argparse.Namespace) -> int:
     from bt_search.learning import dataset_module
+    from bt_search.learning.data import MODELS_OBJECT_SET
 
     out = Path(args.out)
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"--out {out}: not empty (data sets are written into a new folder)")
     # the object set, opened (and checked: a bad one is one line) before any scene is drawn
-    backend = make_backend("pybullet", **with_objects({}, args.objects))
+    backend = make_backend("pybullet", **with_objects({}, args.objects or MODELS_OBJECT_SET))
     objects = backend.object_set
     backend.close()
     summary = dataset_module(args.kind).make_data(
@@ -65,9 +71,18 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from bt_search.learning import model_module
+    from bt_search.learning.data import trained_on
+    from primitives.learned.checkpoint import default_path, load
 
     ckpt = Path(args.checkpoint) if args.checkpoint else None
-    metrics = model_module(args.model).evaluate(args.model, args.count, args.seed, ckpt)
+    objects = args.objects
+    if objects is None:  # the set the checkpoint was trained on
+        objects = trained_on(load(ckpt or default_path(args.model), args.model)["meta"])
+    # the set, opened (and checked: a bad or missing one is one line) before any scene
+    make_backend("pybullet", **with_objects({}, objects)).close()
+    metrics = model_module(args.model).evaluate(
+        args.model, args.count, args.seed, ckpt, objects=objects
+    )
     if args.json:
         print(json.dumps(metrics))
     else:
@@ -92,7 +107,12 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--seed", type=seed_arg, default=0, metavar="S")
     d.add_argument("--out", required=True, metavar="DIR")
     d.add_argument("--split", choices=("train", "test", "all"), default="train")
-    add_objects_option(d)
+    add_objects_option(
+        d,
+        "the object set scenes are drawn from: convex (the default here: the set the "
+        "shipped models were trained on, until they are retrained on the concave one), "
+        "concave, or a folder of meshes, a mesh file or a manifest of your own",
+    )
     d.set_defaults(func=_checkpoint_errors(cmd_data))
 
     t = sub.add_parser("train", help="train a model on a data set")
@@ -109,5 +129,11 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--count", type=count, default=None, metavar="N", help="test scenes")
     e.add_argument("--seed", type=seed_arg, default=1000, metavar="S")
     e.add_argument("--checkpoint", metavar="FILE", help="default: the shipped model")
+    add_objects_option(
+        e,
+        "the object set test scenes are drawn from (default: the set the checkpoint was "
+        "trained on, as train records it; convex, the shipped models' set, for one that "
+        "records none)",
+    )
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=_checkpoint_errors(cmd_eval))

@@ -27,7 +27,7 @@ def add_objects_commands(sub: argparse._SubParsersAction) -> None:
         "--objects",
         default=None,
         metavar="SET",
-        help="the object set: convex (the default), concave, or a folder of meshes, a mesh "
+        help="the object set: concave (the default), convex, or a folder of meshes, a mesh "
         "file or a manifest of your own (see docs/objects.md)",
     )
     q.add_argument(

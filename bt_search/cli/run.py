@@ -220,9 +220,13 @@ def _seen(obs, view: tuple | None) -> dict:
 
 
 def provenance(options: dict | None) -> dict:
-    """What a result record says of where it came from: the environment stamp, and with
-    image-only perception the backend options and the checkpoints' digests."""
+    """What a result record says of where it came from: the environment stamp, the backend
+    options given (as a bench record has them: the convex set left out), and with
+    image-only perception the checkpoints' digests."""
+    from bt_search.study.bench import recorded_options
+
     out: dict = {"environment": environment()}
+    options = recorded_options(options)
     if options:
         out["backend_options"] = dict(options)
         if options.get("perception") == "image":

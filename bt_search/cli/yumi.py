@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from bt_search.cli.common import heap_size_arg, int_arg, seed_arg
+from bt_search.cli.common import add_objects_option, heap_size_arg, int_arg, seed_arg
 from bt_search.errors import UsageError
 
 EXIT_ROBOT = 3
@@ -137,8 +137,9 @@ def cmd_yumi_virtual(args: argparse.Namespace) -> int:
             noisy=not args.exact_images,
             keep_bin=args.keep_bin,
             log=lambda line: print(f"yumi-virtual: {line}", file=sys.stderr, flush=True),
+            object_set=args.objects,
         )
-    except ValueError as e:  # heap size, calibration
+    except ValueError as e:  # heap size, calibration, object set
         raise UsageError(str(e)) from None
     try:
         vc.start()
@@ -202,6 +203,11 @@ def add_yumi_commands(sub: argparse._SubParsersAction) -> None:
     )
     v.add_argument("--heap-size", type=heap_size_arg, default=10, metavar="N")
     v.add_argument("--seed", type=seed_arg, default=0, metavar="S")
+    add_objects_option(
+        v,
+        "the object set the heap is drawn from: concave (the default), convex, or a folder "
+        "of meshes, a mesh file or a manifest of your own (see docs/objects.md)",
+    )
     v.add_argument("--cell", metavar="FILE", help="the cell file (default: the virtual cell)")
     v.add_argument(
         "--time-scale",

@@ -20,15 +20,21 @@ from primitives.determinism import environment
 META = "meta.json"
 SCENE_SIZES = (4, 20)
 """Objects per heap of a training or evaluation scene (inclusive range)."""
+MODELS_OBJECT_SET = "convex"
+"""The object set the shipped models (``models/*.pt``) were trained on, and so the set the
+learning commands draw their scenes from when nothing names another: ``bt-search data``
+without ``--objects``, ``eval`` of a checkpoint that records no set (every shipped one).
+The simulated bin's own default is the concave set; this one follows it once the models
+are retrained on that set (issue 21)."""
 
 
 def scene_backend(split: str, **options):
     """A pybullet backend drawing heaps from ``split``, with its sensor model on
-    (``object_set=``: the set the heaps are drawn from; default the convex set)."""
+    (``object_set=``: the set the heaps are drawn from; default :data:`MODELS_OBJECT_SET`)."""
     from backends.pybullet.backend import PybulletBackend
 
     if options.get("object_set") is None:
-        options.pop("object_set", None)
+        options["object_set"] = MODELS_OBJECT_SET
     return PybulletBackend(split=split, perception="image", **options)
 
 
@@ -44,7 +50,7 @@ def scenes(
 
     Scene ``i`` is a heap of ``n`` objects (``n`` drawn in ``sizes``) from the seed
     ``(seed, i)``, observed through the sensor model, drawn from the object set
-    ``objects`` (an ``ObjectSet`` or its name; default the convex set) unless a
+    ``objects`` (an ``ObjectSet`` or its name; default :data:`MODELS_OBJECT_SET`) unless a
     ``backend`` is given. The backend is yours to act on between scenes (it is reset to
     the next heap).
     """
@@ -71,18 +77,43 @@ def command_line() -> str:
 
 def objects_stamp(objects=None) -> dict:
     """The stamp (``{"name", "digest"}``, as heap files have it) of the object set
-    ``objects`` (an ``ObjectSet``; None: the default convex set) a data set was drawn from."""
+    ``objects`` (an ``ObjectSet``; None: :data:`MODELS_OBJECT_SET`) a data set was drawn
+    from."""
     from backends.pybullet.backend import object_set_stamp
-    from backends.pybullet.objects import ObjectSet
+    from backends.pybullet.objects import object_set
 
-    return object_set_stamp(objects if objects is not None else ObjectSet.default())
+    return object_set_stamp(objects if objects is not None else object_set(MODELS_OBJECT_SET))
+
+
+def drawn_from(meta: dict) -> dict:
+    """The object-set stamp of a data set's ``meta``: its ``object_set``, or
+    ``{"name": "convex"}`` for a data set made before data sets recorded it (they were all
+    drawn from the convex set)."""
+    stamp = meta.get("object_set")
+    return stamp if isinstance(stamp, dict) and stamp.get("name") else {"name": "convex"}
+
+
+def spec_of(stamp: dict) -> str:
+    """What ``--objects`` (and ``object_set=``) takes to open the set of ``stamp`` again: a
+    built-in set's name, or a user's folder or file by its path."""
+    return str(stamp.get("path") or stamp["name"])
+
+
+def trained_on(meta: dict) -> str:
+    """:func:`spec_of` the object set a checkpoint's training data were drawn from
+    (``meta["data"]["object_set"]``, which ``bt-search train`` records);
+    :data:`MODELS_OBJECT_SET` for a checkpoint that records none (every shipped one)."""
+    stamp = (meta.get("data") or {}).get("object_set")
+    if not isinstance(stamp, dict) or not stamp.get("name"):
+        return MODELS_OBJECT_SET
+    return spec_of(stamp)
 
 
 def write_meta(
     out: Path, kind: str, count: int, seed: int, split: str, objects=None, **extra
 ) -> None:
-    """``meta.json`` of a data set drawn from the object set ``objects`` (None: convex),
-    recorded as ``object_set`` (its stamp)."""
+    """``meta.json`` of a data set drawn from the object set ``objects`` (None:
+    :data:`MODELS_OBJECT_SET`), recorded as ``object_set`` (its stamp)."""
     meta = {
         "kind": kind,
         "count": int(count),

@@ -479,8 +479,9 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
         log=lambda s: print(s, file=sys.stderr),
     )
     last = metrics["history"][-1] if metrics["history"] else {}
+    drawn = ds.drawn_from(meta)
     t0 = time.perf_counter()
-    cal = calibrate(gq.GQCNNPolicy(net.eval(), kind))
+    cal = calibrate(gq.GQCNNPolicy(net.eval(), kind), objects=ds.spec_of(drawn))
     cal["calibration_seconds"] = round(time.perf_counter() - t0, 1)
     save(
         out,
@@ -489,7 +490,8 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
         net.state_dict(),
         {
             "command": " ".join(["bt-search", *sys.argv[1:]]),
-            "data": {k: meta.get(k) for k in ("count", "seed", "split", "command")},
+            "data": {k: meta.get(k) for k in ("count", "seed", "split", "command")}
+            | {"object_set": drawn},
             "epochs": ep,
             "label_threshold": LABEL_THRESHOLD,
             "metrics": {k: v for k, v in metrics.items() if k != "history"} | last,
@@ -561,13 +563,17 @@ def fit_calibration(rows: list[tuple[float, bool]], l2: float = 1.0) -> tuple[fl
     return float(w[0]), float(w[1])
 
 
-def calibrate(policy, count: int = CALIBRATION_COUNT, seed: int = CALIBRATION_SEED) -> dict:
+def calibrate(
+    policy, count: int = CALIBRATION_COUNT, seed: int = CALIBRATION_SEED, objects=None
+) -> dict:
     """Fit ``policy``'s calibration to rollouts on ``count`` training-split heaps (never the
-    test split): the chosen grasp and one lower-bin candidate of each plan on the 4 most
-    visible objects. Sets ``policy.calibration``; returns it with the rollout count."""
+    test split) of the object set ``objects`` (the set its data were drawn from; default
+    :data:`~bt_search.learning.data.MODELS_OBJECT_SET`): the chosen grasp and one lower-bin
+    candidate of each plan on the 4 most visible objects. Sets ``policy.calibration``;
+    returns it with the rollout count."""
     policy.calibration = None
     rows: list[tuple[float, bool]] = []
-    for i, b, obs in ds.scenes(count, seed, "train"):
+    for i, b, obs in ds.scenes(count, seed, "train", objects=objects):
         visible = sorted(
             (o for o in obs.ground_truth.objects if int(o.modal.sum()) >= 200),
             key=lambda o: -int(o.modal.sum()),
@@ -587,7 +593,12 @@ def calibrate(policy, count: int = CALIBRATION_COUNT, seed: int = CALIBRATION_SE
         "calibration_success_rate": round(float(np.mean([r[1] for r in rows])), 4)
         if rows
         else None,
-        "calibration_heaps": {"count": count, "seed": seed, "split": "train"},
+        "calibration_heaps": {
+            "count": count,
+            "seed": seed,
+            "split": "train",
+            "objects": objects or ds.MODELS_OBJECT_SET,
+        },
         "calibration_table": reliability(rows),
     }
 
@@ -603,7 +614,7 @@ def recalibrate(path: Path, kind: str) -> dict:
     blob = load(path, kind)
     policy = gq.load_gqcnn(path, kind)
     t0 = time.perf_counter()
-    cal = calibrate(policy)
+    cal = calibrate(policy, objects=ds.trained_on(blob["meta"]))
     cal["calibration_seconds"] = round(time.perf_counter() - t0, 1)
     save(path, kind, blob["config"], blob["state_dict"], {**blob["meta"], **cal})
     return cal
@@ -628,8 +639,12 @@ def reliability(rows: list[tuple[float, bool]]) -> list[dict]:
     return out
 
 
-def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -> dict:
-    """``bt-search eval gqcnn-pj|gqcnn-suction`` on fresh test-split heaps."""
+def evaluate(
+    kind: str, count: int | None, seed: int, checkpoint: Path | None, objects: str | None = None
+) -> dict:
+    """``bt-search eval gqcnn-pj|gqcnn-suction`` on fresh test-split heaps of the object set
+    ``objects`` (default: the set the checkpoint was trained on,
+    :func:`~bt_search.learning.data.trained_on`)."""
     import torch
 
     from bt_search.run.planning import GraspPlanner
@@ -639,13 +654,14 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
     count = int(count) if count else EVAL_COUNT
     path = Path(checkpoint) if checkpoint else default_path(kind)
     policy = gq.load_gqcnn(path, kind)
+    objects = objects or ds.trained_on(policy.meta)
     prefix = KIND_PREFIX[kind]
     labeller = Labeller()
     parts: dict[str, list[np.ndarray]] = {}
     times: list[float] = []
     rows: dict[str, list[tuple[float, bool]]] = {"mesh": [], "image": [], "image_candidates": []}
     rollout_outcomes = {"mesh": [0, 0], "image": [0, 0]}
-    for i, b, obs in ds.scenes(count, seed, "test"):
+    for i, b, obs in ds.scenes(count, seed, "test", objects=objects):
         exact = b.observe_with_truth(noisy=False)
         samples = scene_samples(b, obs, i, seed, labeller, negative_keep=1.0, exact=exact)
         for k, v in samples.items():
@@ -696,6 +712,7 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
         "seconds_per_plan_p90": round(float(np.percentile(times, 90)), 4) if times else None,
         "scenes": count,
         "seed": seed,
+        "objects": objects,
         "checkpoint": str(path),
         "rollouts": {
             name: {"n": v[0], "success_rate": round(v[1] / v[0], 3) if v[0] else None}

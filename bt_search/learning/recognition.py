@@ -59,11 +59,13 @@ import numpy as np
 
 from bt_search.errors import UsageError
 from bt_search.learning.data import (
+    drawn_from,
     read_meta,
     read_shards,
     scene_backend,
     scenes,
     torch_setup,
+    trained_on,
     write_meta,
     write_shard,
 )
@@ -536,7 +538,11 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
     }
     meta = {
         "command": " ".join(["bt-search", *sys.argv[1:]]) if sys.argv else "",
-        "data": {"path": str(data), **{k: d["meta"].get(k) for k in ("count", "seed", "split")}},
+        "data": {
+            "path": str(data),
+            **{k: d["meta"].get(k) for k in ("count", "seed", "split")},
+            "object_set": drawn_from(d["meta"]),
+        },
         "epochs": epochs,
         "steps": steps,
         "device": device,
@@ -659,8 +665,12 @@ def heap_metrics(heaps, threshold: float = THRESHOLD) -> dict:
     }
 
 
-def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -> dict:
-    """The recognizer's metrics on ``count`` fresh test-split heaps (see the module doc)."""
+def evaluate(
+    kind: str, count: int | None, seed: int, checkpoint: Path | None, objects: str | None = None
+) -> dict:
+    """The recognizer's metrics on ``count`` fresh test-split heaps (see the module doc)
+    of the object set ``objects`` (default: the set the checkpoint was trained on,
+    :func:`~bt_search.learning.data.trained_on`)."""
     import torch
 
     from primitives.learned.checkpoint import default_path
@@ -670,10 +680,11 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
         raise UsageError(f"the recognition module evaluates the recognizer, not {kind!r}")
     torch.set_num_threads(1)
     model = load_recognizer(checkpoint or default_path("recognizer"))
+    objects = objects or trained_on(model.meta)
     count = int(count or EVAL_COUNT)
     heaps = []
     seconds = []
-    for _, _, obs in scenes(count, seed, "test"):
+    for _, _, obs in scenes(count, seed, "test", objects=objects):
         gt = obs.ground_truth
         objs = [o for o in gt.objects if int(o.modal.sum()) >= MIN_AREA]
         t = time.perf_counter()
@@ -684,6 +695,7 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
         heaps.append((scores, target, visible))
     metrics = heap_metrics(heaps)
     metrics["seconds_per_heap"] = round(float(np.median(seconds)), 4)
+    metrics["objects"] = objects
     return metrics
 
 

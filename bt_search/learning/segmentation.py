@@ -164,7 +164,8 @@ def train(
             net.state_dict(),
             {
                 "command": ds.command_line(),
-                "data": {k: meta[k] for k in ("count", "seed", "split", "command") if k in meta},
+                "data": {k: meta[k] for k in ("count", "seed", "split", "command") if k in meta}
+                | {"object_set": ds.drawn_from(meta)},
                 "settings": cfg,
                 "metrics": metrics,
                 "environment": environment(),
@@ -222,7 +223,12 @@ def average_precision(scenes: list[tuple[np.ndarray, list[float], int]], iou: fl
     return float(ap / 101)
 
 
-def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -> dict:
+def evaluate(
+    kind: str, count: int | None, seed: int, checkpoint: Path | None, objects: str | None = None
+) -> dict:
+    """Instance AP of the segmenter (and the classical baseline) on ``count`` fresh
+    test-split scenes of the object set ``objects`` (default: the set the checkpoint was
+    trained on, :func:`~bt_search.learning.data.trained_on`)."""
     import torch
 
     from primitives.learned.checkpoint import default_path
@@ -231,10 +237,11 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
 
     torch.set_num_threads(1)
     model = load_segmenter(checkpoint or default_path("segmenter"))
+    objects = objects or ds.trained_on(model.meta)
     count = count or 100
     learned, classical = [], []
     seconds = []
-    for _, _, obs in ds.scenes(count, seed, "test"):
+    for _, _, obs in ds.scenes(count, seed, "test", objects=objects):
         gt = [o.modal for o in obs.ground_truth.objects if int(o.modal.sum()) >= MIN_GT_AREA]
         t0 = time.perf_counter()
         labels, conf = model.segment_scored(obs.depth, obs.K, obs.T_world_camera, obs.bin)
@@ -255,4 +262,5 @@ def evaluate(kind: str, count: int | None, seed: int, checkpoint: Path | None) -
         "scenes": count,
         "seed": seed,
         "split": "test",
+        "objects": objects,
     }

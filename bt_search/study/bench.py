@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from bt_search.errors import UsageError
-from bt_search.study.report import BACKEND_DEFAULTS, DEFAULT_OBJECT_SET
+from bt_search.study.report import BACKEND_DEFAULTS, UNSTAMPED_OBJECT_SET
 from bt_search.study.results import (
     RESULTS,
     CorruptResultsError,
@@ -59,6 +59,25 @@ from bt_search.study.workers import ONE_THREAD, one_thread_env
 from primitives.determinism import environment, pinned_environment
 
 BACKEND = "pybullet"
+
+
+def recorded_options(backend_options: dict | None) -> dict:
+    """``backend_options`` as a result record keeps them: ``object_set`` left out for the
+    convex set (:data:`UNSTAMPED_OBJECT_SET`), whose records name no set, as every record
+    from before records named one did, so that those resume and compare the same."""
+    return {
+        k: v
+        for k, v in (backend_options or {}).items()
+        if not (k == "object_set" and v == UNSTAMPED_OBJECT_SET)
+    }
+
+
+def recorded_stamp(backend: Any) -> dict | None:
+    """The object-set stamp a record of ``backend``'s episodes carries: its
+    ``object_set_stamp()``, None for the convex set (its records name none)."""
+    if getattr(backend, "object_set_spec", None) == UNSTAMPED_OBJECT_SET:
+        return None
+    return backend.object_set_stamp()
 
 
 @dataclass(frozen=True)
@@ -186,9 +205,9 @@ def _init_worker(overrides: list[str], backend_options: dict | None = None) -> N
     backend = get_backend(BACKEND, **(backend_options or {}))
     _WORKER.update(
         backend=backend,
-        backend_options=dict(backend_options or {}),
-        # the set's stamp, on every record of a bench with another set than the default
-        object_set=backend.object_set_stamp() if "object_set" in (backend_options or {}) else None,
+        backend_options=recorded_options(backend_options),
+        # the set's stamp, on every record of a bench with another set than the convex one
+        object_set=recorded_stamp(backend),
         planner=GraspPlanner(cache_dir=cache_dir()),
         overrides=list(overrides),
         trees={},
@@ -265,10 +284,10 @@ def run_unit(items: list[dict]) -> list[dict]:
                 record["supervisor"] = spec
                 if _WORKER["backend_options"]:
                     record["backend_options"] = _WORKER["backend_options"]
-                    if _WORKER.get("object_set") is not None:
-                        record["object_set"] = _WORKER["object_set"]
                     if _WORKER["backend_options"].get("perception") == "image":
                         record["models"] = _models()
+                if _WORKER.get("object_set") is not None:
+                    record["object_set"] = _WORKER["object_set"]
         except Exception as e:  # noqa: BLE001 - recorded, reported at the end
             record = {
                 **keys,
@@ -597,14 +616,14 @@ def _set_text(stamp: dict) -> str:
 def check_resume_objects(scan: ResultsScan, stamp: dict | None) -> None:
     """Refuse (UsageError, one line naming the record's line and both sets) a resume
     whose object set is not the one the finished records ran with: ``stamp`` is this
-    command's (``object_set_stamp()``; None: the default convex set), a record's is its
-    ``object_set`` (none: the convex set). Two sets with digests are the same when their
-    digests are; a user's folder whose meshes changed is another set."""
-    now = stamp if stamp is not None else {"name": DEFAULT_OBJECT_SET}
+    command's (``object_set_stamp()``; None: the convex set, which records do not stamp),
+    a record's is its ``object_set`` (none: the convex set). Two sets with digests are
+    the same when their digests are; a user's folder whose meshes changed is another set."""
+    now = stamp if stamp is not None else {"name": UNSTAMPED_OBJECT_SET}
     for rec, line in zip(scan.records, scan.lines, strict=True):
         if "error" in rec:
             continue
-        there = rec.get("object_set") or {"name": DEFAULT_OBJECT_SET}
+        there = rec.get("object_set") or {"name": UNSTAMPED_OBJECT_SET}
         if there.get("digest") and now.get("digest"):
             same = there["digest"] == now["digest"]
         else:
@@ -719,8 +738,9 @@ def run_bench(
     TreeError before any work starts. Episodes that raise are error lines, not exceptions:
     the caller reads them from the results (``bt-search bench`` then exits with status 1).
     ``backend_options``: keyword arguments of every worker's backend (``perception``,
-    ``split``, ``object_set``: a set's name or a user's folder), written into each record
-    (with the set's stamp, ``object_set``, for another set than the default); a bad object
+    ``split``, ``object_set``: a set's name or a user's folder; none: the backend's
+    default set), written into each record (:func:`recorded_options`: the convex set
+    left out; with the set's stamp, ``object_set``, for any other set); a bad object
     set is a UsageError before any worker starts. ``supervisor`` (``script:RULE``): a fresh
     scripted clicker answers ``human_select`` in each episode of a tree that has it (and
     such a tree needs one). A resume whose trees, params, supervisor, backend options,
@@ -772,7 +792,7 @@ def run_bench(
     parent = _parent_backend(backend_options)
     try:
         sources = resolve_sources(heap_sources, seed, checker=parent)
-        stamp = parent.object_set_stamp() if "object_set" in backend_options else None
+        stamp = recorded_stamp(parent)
     finally:
         parent.close()
     models = None

@@ -37,7 +37,7 @@ from typing import IO, Any
 import numpy as np
 
 from backends.pybullet.heaps import Heap
-from backends.pybullet.objects import DEFAULT_OBJECT_SET
+from backends.pybullet.objects import UNSTAMPED_OBJECT_SET
 from bt_search.errors import DatasetError
 from bt_search.study.workers import one_thread_env
 from primitives.determinism import environment
@@ -311,7 +311,7 @@ def drawn_from(meta: dict[str, Any]) -> dict[str, Any]:
     stamp = meta.get("object_set")
     if isinstance(stamp, dict) and isinstance(stamp.get("name"), str):
         return stamp
-    return {"name": DEFAULT_OBJECT_SET}
+    return {"name": UNSTAMPED_OBJECT_SET}
 
 
 def _stamp_text(stamp: dict[str, Any]) -> str:

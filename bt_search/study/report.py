@@ -109,9 +109,10 @@ def summarize(results: list[dict]) -> dict[str, Any]:
 
 BACKEND_DEFAULTS = {"perception": "ground_truth", "split": "all"}
 """The simulated bin's options when a bench gives none."""
-DEFAULT_OBJECT_SET = "convex"
-"""The object set of a record that names none (``backends.pybullet.objects``' default:
-records carry an ``object_set`` stamp only for another set)."""
+UNSTAMPED_OBJECT_SET = "convex"
+"""The object set of a record that names none (``backends.pybullet.objects``'
+UNSTAMPED_OBJECT_SET: records carry an ``object_set`` stamp for every set but the convex
+one, whose records from before the stamp name none)."""
 
 
 def tree_settings(results: list[dict]) -> list[dict]:
@@ -133,7 +134,7 @@ def tree_settings(results: list[dict]) -> list[dict]:
             "tree_sha256": r.get("tree_sha256"),
             "params": r.get("params"),
             "backend_options": r.get("backend_options", {}),
-            "object_set": r.get("object_set") or {"name": DEFAULT_OBJECT_SET},
+            "object_set": r.get("object_set") or {"name": UNSTAMPED_OBJECT_SET},
             "supervisor": r.get("supervisor"),
             "models": r.get("models"),
         }
@@ -167,8 +168,9 @@ def _settings_markdown(settings: list[dict]) -> list[str]:
         "",
         "What each tree ran with; a resume into this directory must run the same"
         " (see docs/formats.md, Resuming). Perception names the other backend options and"
-        " the object set (`--objects`, with its digest) where they are not the defaults"
-        " (all models of the convex set).",
+        " the object set (`--objects`, with its digest) unless they are ground-truth"
+        " perception and all models of the convex set (what a record that names none ran"
+        " with).",
         "",
         "| policy | tree file | tree sha256 | params | perception | supervisor | models"
         " | episodes |",
@@ -185,8 +187,8 @@ def _settings_markdown(settings: list[dict]) -> list[str]:
             k: v for k, v in e["backend_options"].items() if k not in ("perception", "object_set")
         }
         shown = [f"{k} {_show(v)}" for k, v in sorted(extra.items())]
-        stamp = e.get("object_set") or {"name": DEFAULT_OBJECT_SET}
-        if stamp["name"] != DEFAULT_OBJECT_SET or stamp.get("digest"):
+        stamp = e.get("object_set") or {"name": UNSTAMPED_OBJECT_SET}
+        if stamp["name"] != UNSTAMPED_OBJECT_SET or stamp.get("digest"):
             digest = f" `{stamp['digest']}`" if stamp.get("digest") else ""
             shown.append(f"objects {stamp['name']}{digest}")
         if shown:
