@@ -11,7 +11,7 @@ bit for bit (pybullet is deterministic for the same sequence of calls).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,25 +32,56 @@ No generated heap comes near it (the closest centres in the 3000 heaps of
 objects would be thrown apart by the physics at the first step."""
 
 
+CONVEX_KEYS = ("random_urdfs/", "procedural/")
+"""Key prefixes of convex models (the convex set's, and the convex families of the concave
+set): two of them cannot share a centre of mass without overlapping."""
+
+
 def coincident_objects(
-    poses: np.ndarray, tolerance: float = SAME_POSITION_TOLERANCE
+    poses: np.ndarray,
+    tolerance: float = SAME_POSITION_TOLERANCE,
+    may_share: Callable[[int, int], bool] | None = None,
 ) -> tuple[int, int, float] | None:
     """The first pair (i, j, distance m), i < j, of objects whose positions ((N,7) or
-    (N,3) rows) are within ``tolerance`` of each other, or None."""
+    (N,3) rows) are within ``tolerance`` of each other and that ``may_share(i, j)`` does
+    not allow to (default: no pair may), or None."""
     xyz = np.asarray(poses, dtype=np.float64).reshape(len(poses), -1)[:, :3]
     if len(xyz) < 2:
         return None
     d = np.sqrt(np.sum((xyz[:, None, :] - xyz[None, :, :]) ** 2, axis=2))
-    i, j = np.nonzero(np.triu(d <= tolerance, k=1))
-    if len(i) == 0:
-        return None
-    return int(i[0]), int(j[0]), float(d[i[0], j[0]])
+    for i, j in zip(*np.nonzero(np.triu(d <= tolerance, k=1)), strict=True):
+        if may_share is None or not may_share(int(i), int(j)):
+            return int(i), int(j), float(d[i, j])
+    return None
 
 
-def check_positions_apart(models: Sequence[str], poses: np.ndarray) -> None:
+def check_positions_apart(
+    models: Sequence[str],
+    poses: np.ndarray,
+    contains: Callable[[int, np.ndarray], bool] | None = None,
+) -> None:
     """Raise ValueError naming the two objects if two of them are at the same position
-    (within :data:`SAME_POSITION_TOLERANCE`)."""
-    pair = coincident_objects(poses)
+    (within :data:`SAME_POSITION_TOLERANCE`) where they cannot both be.
+
+    A concave object's centre of mass may lie outside its solid (a ring's lies in its
+    hole), and another object may rest there. So a pair is refused where the point between
+    their centres lies inside both solids (``contains(i, point)``: whether the world
+    ``point`` lies in object ``i``), or, without ``contains`` (a :class:`Heap` knows its
+    models only by key), where both are convex models (:data:`CONVEX_KEYS`), whose
+    centres lie inside them."""
+    xyz = np.asarray(poses, dtype=np.float64).reshape(len(poses), -1)[:, :3]
+    if contains is not None:
+
+        def may_share(i: int, j: int) -> bool:
+            mid = (xyz[i] + xyz[j]) / 2
+            return not (contains(i, mid) and contains(j, mid))
+
+    else:
+
+        def may_share(i: int, j: int) -> bool:
+            return not (models[i].startswith(CONVEX_KEYS) and models[j].startswith(CONVEX_KEYS))
+
+    pair = coincident_objects(poses, may_share=may_share)
     if pair is None:
         return
     i, j, dist = pair
