@@ -69,12 +69,12 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from scipy.spatial import ConvexHull  # noqa: E402
 
-from backends.pybullet import decomposition  # noqa: E402
 from backends.pybullet.decomposition import (  # noqa: E402
     COACD_PARAMS,
     COACD_SEED,
     MAX_PART_VERTICES,
     MAX_PARTS,
+    REMESH_RESOLUTION,
     convex_bodies,
     convex_part,
     inside_parts,
@@ -189,16 +189,16 @@ def _capped(raw: list[np.ndarray]) -> list[np.ndarray]:
     return out
 
 
-def coacd_parts(m: trimesh.Trimesh) -> Outcome:
+def coacd_parts(m: trimesh.Trimesh, resolution: int = REMESH_RESOLUTION) -> Outcome:
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     remesh = not _one_body(m)
     crashes = 0
     t0 = time.perf_counter()
-    raw = run_coacd(v, f, MAX_PARTS, remesh)
+    raw = run_coacd(v, f, MAX_PARTS, remesh, resolution)
     if raw is None:
         crashes += 1
         if not remesh:  # as decompose() does: again, on CoACD's own remeshing
-            raw = run_coacd(v, f, MAX_PARTS, remesh=True)
+            raw = run_coacd(v, f, MAX_PARTS, remesh=True, resolution=resolution)
             crashes += raw is None
     dt = time.perf_counter() - t0
     if raw is None:
@@ -206,39 +206,10 @@ def coacd_parts(m: trimesh.Trimesh) -> Outcome:
     return _capped(raw), len(raw), dt, crashes
 
 
-def _coacd_remeshing_at(resolution: int) -> Callable[..., list[np.ndarray]]:
-    """``decomposition._coacd`` with CoACD's manifold remeshing at ``resolution`` instead
-    of the project's 30 (CoACD's own default is 50)."""
-
-    def run(vertices: np.ndarray, faces: np.ndarray, max_parts: int, remesh: bool) -> list:
-        import coacd
-
-        from backends.pybullet.quiet import quiet
-
-        coacd.set_log_level("error")
-        mesh = coacd.Mesh(
-            np.ascontiguousarray(vertices, dtype=np.float64),
-            np.ascontiguousarray(faces, dtype=np.int32),
-        )
-        params = dict(COACD_PARAMS)
-        if remesh:
-            params.update(preprocess_mode="on", preprocess_resolution=resolution)
-        with quiet():
-            parts = coacd.run_coacd(mesh, max_convex_hull=int(max_parts), seed=COACD_SEED, **params)
-        return [np.asarray(v, dtype=np.float64) for v, _ in parts]
-
-    return run
-
-
 def coacd50_parts(m: trimesh.Trimesh) -> Outcome:
     """``coacd`` with the remeshing at CoACD's default resolution, 50 (not in the default
     ``--methods``: what the project's coarser 30 costs in fidelity, and saves in time)."""
-    saved = decomposition._coacd
-    decomposition._coacd = _coacd_remeshing_at(50)  # run_coacd's child calls it by name
-    try:
-        return coacd_parts(m)
-    finally:
-        decomposition._coacd = saved
+    return coacd_parts(m, resolution=50)
 
 
 def _obj_objects(path: str) -> list[np.ndarray]:

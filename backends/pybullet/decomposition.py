@@ -142,7 +142,14 @@ def _store(path: Path, parts: Sequence[np.ndarray]) -> None:
         pass
 
 
-def _coacd(vertices: np.ndarray, faces: np.ndarray, max_parts: int, remesh: bool) -> list:
+REMESH_RESOLUTION = 30
+"""CoACD's manifold remeshing resolution for a mesh that is not one watertight body
+(CoACD's own default is 50: closer to the mesh at 2-3x the time, benchmarks/decomposition.py)."""
+
+
+def _coacd(
+    vertices: np.ndarray, faces: np.ndarray, max_parts: int, remesh: bool, resolution: int
+) -> list:
     import coacd
 
     from backends.pybullet.quiet import quiet
@@ -154,24 +161,28 @@ def _coacd(vertices: np.ndarray, faces: np.ndarray, max_parts: int, remesh: bool
     )
     params = dict(COACD_PARAMS)
     if remesh:
-        params.update(preprocess_mode="on", preprocess_resolution=30)
+        params.update(preprocess_mode="on", preprocess_resolution=int(resolution))
     with quiet():
         parts = coacd.run_coacd(mesh, max_convex_hull=int(max_parts), seed=COACD_SEED, **params)
     return [np.asarray(v, dtype=np.float64) for v, _ in parts]
 
 
 def run_coacd(
-    vertices: np.ndarray, faces: np.ndarray, max_parts: int = MAX_PARTS, remesh: bool = False
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    max_parts: int = MAX_PARTS,
+    remesh: bool = False,
+    resolution: int = REMESH_RESOLUTION,
 ) -> list[np.ndarray] | None:
     """CoACD's parts of a mesh: a list of (V,3) vertex arrays (uncapped), or None if CoACD
     crashed. The mesh must be watertight unless ``remesh`` (CoACD's manifold preprocessing
-    at resolution 30: ~15 s a mesh).
+    at ``resolution``: ~15 s a mesh at 30).
 
     CoACD runs in a forked child process: with its manifold preprocessing off it
     segfaults on some watertight meshes (random_urdfs/265, measured), which must not take
     the caller down."""
     if not hasattr(os, "fork"):  # pragma: no cover - not on this project's platforms
-        return _coacd(vertices, faces, max_parts, remesh)
+        return _coacd(vertices, faces, max_parts, remesh, resolution)
     fd, tmp = tempfile.mkstemp(prefix="bt_search-coacd-", suffix=".npz")
     os.close(fd)
     try:
@@ -179,7 +190,7 @@ def run_coacd(
         if pid == 0:  # the child: decompose, write, leave without running any cleanup
             code = 1
             try:
-                parts = _coacd(vertices, faces, max_parts, remesh)
+                parts = _coacd(vertices, faces, max_parts, remesh, resolution)
                 with open(tmp, "wb") as f:
                     np.savez(
                         f,

@@ -823,28 +823,47 @@ class ConcaveObjectSet(ObjectSet):
     ) -> ObjectModel:
         density = rng.uniform(*DENSITY)
         mass = float(np.clip(volume * density, *MASS_RANGE))
-        inertia = np.asarray(unit_inertia) * (mass / volume)
         hue = rng.random()
         sat = rng.uniform(0.55, 1.0)
         val = rng.uniform(0.6, 1.0)
         r, g, b = colorsys.hsv_to_rgb(hue, sat, val)
-        vertices, faces = decomposition.solid_mesh(parts)
-        mesh = Mesh(key=key, vertices=vertices, faces=faces)
-        mesh.vertices.setflags(write=False)
-        mesh.faces.setflags(write=False)
-        parts = [np.ascontiguousarray(v, dtype=np.float64) for v in parts]
-        for v in parts:
-            v.setflags(write=False)
-        return ObjectModel(
-            key=key,
-            mesh=mesh,
-            mass=mass,
-            split=self._split[key],
-            color=(float(r), float(g), float(b), 1.0),
-            inertia=(float(inertia[0]), float(inertia[1]), float(inertia[2])),
-            parts=tuple(parts),
-            solid_volume=float(volume),
-        )
+        return parts_model(key, parts, mass, unit_inertia, volume, (r, g, b), self._split[key])
+
+
+def parts_model(
+    key: str,
+    parts: list[np.ndarray],
+    mass: float,
+    unit_inertia: np.ndarray,
+    volume: float,
+    rgb: tuple[float, float, float],
+    split: Split,
+    friction: float | None = None,
+) -> ObjectModel:
+    """The model of a solid made of convex ``parts`` (object frame, principal axes):
+    its surface (:func:`decomposition.solid_mesh`), ``mass`` kg over ``volume`` m^3, the
+    principal moments ``unit_inertia`` per unit density scaled to that mass; every array
+    read-only. Shared by the concave set and a user's set."""
+    inertia = np.asarray(unit_inertia) * (mass / volume)
+    vertices, faces = decomposition.solid_mesh(parts)
+    mesh = Mesh(key=key, vertices=vertices, faces=faces)
+    mesh.vertices.setflags(write=False)
+    mesh.faces.setflags(write=False)
+    parts = [np.ascontiguousarray(v, dtype=np.float64) for v in parts]
+    for v in parts:
+        v.setflags(write=False)
+    r, g, b = rgb
+    return ObjectModel(
+        key=key,
+        mesh=mesh,
+        mass=float(mass),
+        split=split,
+        color=(float(r), float(g), float(b), 1.0),
+        inertia=(float(inertia[0]), float(inertia[1]), float(inertia[2])),
+        parts=tuple(parts),
+        solid_volume=float(volume),
+        friction=friction,
+    )
 
 
 OBJECT_SETS: dict[str, Callable[[], ObjectSet]] = {

@@ -42,8 +42,9 @@ from backends.pybullet.objects import (
     _key_rng,
     _moved,
     _principal_transform,
+    parts_model,
 )
-from primitives.types import BinGeometry, Mesh
+from primitives.types import BinGeometry
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
 MANIFEST = "objects.yaml"
@@ -258,24 +259,15 @@ class UserObjectSet(ObjectSet):
         unit_inertia = np.diag(T[:3, :3] @ np.asarray(inertia) @ T[:3, :3].T)
         mass = entry["mass"] if "mass" in entry else volume * entry.get("density", DEFAULT_DENSITY)
         rng = _key_rng(key)
-        r, g, b = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.55, 1.0), rng.uniform(0.6, 1.0))
-        vertices, faces = decomposition.solid_mesh(parts_local)
-        solid = Mesh(key=key, vertices=vertices, faces=faces)
-        solid.vertices.setflags(write=False)
-        solid.faces.setflags(write=False)
-        parts_local = [np.ascontiguousarray(v, dtype=np.float64) for v in parts_local]
-        for v in parts_local:
-            v.setflags(write=False)
-        inertia_diag = unit_inertia * (mass / volume)
-        return ObjectModel(
-            key=key,
-            mesh=solid,
-            mass=float(mass),
-            split=self._split[key],
-            color=(float(r), float(g), float(b), 1.0),
-            inertia=(float(inertia_diag[0]), float(inertia_diag[1]), float(inertia_diag[2])),
-            parts=tuple(parts_local),
-            solid_volume=float(volume),
+        rgb = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.55, 1.0), rng.uniform(0.6, 1.0))
+        return parts_model(
+            key,
+            parts_local,
+            mass,
+            unit_inertia,
+            volume,
+            rgb,
+            self._split[key],
             friction=entry.get("friction"),
         )
 
