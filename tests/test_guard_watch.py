@@ -142,3 +142,21 @@ def test_an_image_only_trace_labels_the_trees_own_masks(tmp_path):
         look = data["looks"][str(obs["index"])]
         assert set(look["centres"]) == {str(m["id"]) for m in bb["masks"]}
     assert looks >= 1
+
+
+def test_a_tree_named_like_a_placeholder_stays_text(tmp_path):
+    """The page's skeleton is filled in one pass: a tree named ``@CSS@ @JS@ @DATA@`` is
+    that text in the title, and the CSS, the script and the data each occur once."""
+    from bt_search.watch.replay import page_file
+
+    trace_dir = _trace(tmp_path)
+    lines = (trace_dir / "trace.jsonl").read_text().splitlines()
+    header = json.loads(lines[0])
+    name = "@CSS@ @JS@ @DATA@ @TITLE@"
+    header["tree"]["name"] = name
+    (trace_dir / "trace.jsonl").write_text("\n".join([json.dumps(header), *lines[1:]]) + "\n")
+    text = write_replay(trace_dir, tmp_path / "page.html").read_text()
+    title = re.search(r"<title>(.*?)</title>", text, re.S).group(1)
+    assert html.unescape(title) == f"{name}: episode replay"
+    assert text.count(page_file("replay.js")) == 1 and text.count(page_file("replay.css")) == 1
+    assert text.count('id="trace-data"') == 1

@@ -6,6 +6,7 @@ each action is drawn where it acts (projected through the look's camera model)."
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 from html.parser import HTMLParser
@@ -280,3 +281,38 @@ def test_a_version_1_trace_marks_the_object(page, tmp_path):
     dom.feed(_chromium(tmp_path / "profile", f"{html.as_uri()}#tick=1", "--dump-dom"))
     assert [tag for tag, _ in dom.found] == ["circle", "line", "line", "text"]
     assert not any(a.get("class") for _, a in dom.found)
+
+
+def test_page_files_ship_and_are_what_the_page_runs(page):
+    """The page's skeleton, CSS and script are package data of ``bt_search.watch``
+    (``page/replay.html``, ``.css``, ``.js``; the wheel carries them, pyproject.toml), and
+    a page written from a trace is that skeleton with the CSS, the script, the title and
+    the data filled in whole: its ``<style>`` is replay.css, its code ``<script>`` is
+    replay.js, and no placeholder is left."""
+    from importlib import resources
+
+    from bt_search.watch.replay import PAGE_FILES, page_data
+
+    folder = resources.files("bt_search.watch") / "page"
+    files = {name: (folder / name).read_text(encoding="utf-8") for name in PAGE_FILES}
+    skeleton, css, js = (files[f"replay.{x}"] for x in ("html", "css", "js"))
+    assert "function buildNode(n)" in js and "function drawBlackboard(t)" in js
+    assert "</script" not in js.lower() and "</style" not in css.lower()  # would end them
+    trace_dir, html = page
+    text = html.read_text(encoding="utf-8")
+    # the page is the skeleton with each @NAME@ filled: the rest of it, byte for byte
+    chunks = re.split(r"@(TITLE|CSS|JS|DATA)@", skeleton)
+    names = chunks[1::2]
+    assert names == ["TITLE", "CSS", "TITLE", "DATA", "JS"]
+    pattern = "(.*?)".join(re.escape(c) for c in chunks[::2])
+    m = re.fullmatch(pattern, text, re.S)
+    assert m, "the page is not the skeleton filled in"
+    filled = dict(zip(names, m.groups(), strict=False))
+    assert m.group(1) == m.group(3) == "largest_first_push: episode replay"
+    assert filled["CSS"] == css and filled["JS"] == js
+    assert "<" not in filled["DATA"]  # every "<" of the data written as \u003c
+    assert json.loads(filled["DATA"]) == json.loads(json.dumps(page_data(load_trace(trace_dir))))
+    script = re.findall(r"<script>(.*?)</script>", text, re.S)
+    assert script == ["\n" + js]  # the one code script: replay.js after the skeleton's newline
+    leftovers = r"@[A-Z]+@|\{[A-Za-z_]\w*\}|%\(\w+\)[sd]|\{\{|\}\}"  # @X@, {x}, %(x)s, {{ }}
+    assert not re.search(leftovers, script[0]) and not re.search(leftovers, filled["CSS"])
