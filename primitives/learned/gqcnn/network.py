@@ -1,0 +1,104 @@
+"""The grasp quality function: the torch GQ-CNN (:func:`make_network`), the inputs it
+is given for each candidate (:func:`jaw_inputs`, :func:`suction_inputs`: an aligned depth
+crop and a few scalars) and its probability of success (:func:`probabilities`).
+
+Separate from the sampler and the policy (as in Berkeley's gqcnn, where the quality
+function is its own object): training (``bt_search.learning.grasps``) builds the same
+inputs and the same network without planning anything, and the policy only asks it for
+numbers. torch is imported on first use, so the rest of the package runs without it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from primitives.learned.gqcnn.depth import CROP_METRES, DEPTH_SCALE, DepthImage, crops_at
+from primitives.learned.gqcnn.sampler import MAX_TILT, JawCandidates, SuctionCandidates
+
+KINDS = ("gqcnn-pj", "gqcnn-suction")
+N_SCALARS = {"gqcnn-pj": 2, "gqcnn-suction": 1}
+
+
+def make_network(kind: str = "gqcnn-pj", width: int = 16, hidden: int = 128):
+    """The GQ-CNN: three strided conv layers on the crop (5x5, 3x3, 3x3, each halving the
+    resolution: about 0.55 M multiply-adds a crop, for the CPU), a small MLP on the
+    scalars, a joint head of two logits (bad, good). Input ``(crops (B,1,CROP,CROP),
+    scalars (B,S))``."""
+    import torch
+    from torch import nn
+
+    n_scalars = N_SCALARS[kind]
+
+    class GQCNN(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            w = int(width)
+            self.conv = nn.Sequential(
+                nn.Conv2d(1, w, 5, stride=2, padding=2),
+                nn.ReLU(),  # 16x16
+                nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
+                nn.ReLU(),  # 8x8
+                nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1),
+                nn.ReLU(),  # 4x4
+            )
+            self.scalar = nn.Sequential(nn.Linear(n_scalars, 16), nn.ReLU())
+            self.head = nn.Sequential(
+                nn.Linear(2 * w * 16 + 16, int(hidden)),
+                nn.ReLU(),
+                nn.Dropout(0.2),
+                nn.Linear(int(hidden), 2),
+            )
+
+        def forward(self, crops: torch.Tensor, scalars: torch.Tensor) -> torch.Tensor:
+            f = self.conv(crops).flatten(1)
+            return self.head(torch.cat([f, self.scalar(scalars)], dim=1))
+
+    return GQCNN()
+
+
+def network_factory(kind: str):
+    """``factory(**config)`` for :func:`primitives.learned.checkpoint.build`."""
+
+    def factory(**config):
+        return make_network(kind, **config)
+
+    return factory
+
+
+def probabilities(net, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
+    """The network's probability of success (N,) float64 of each input (crops
+    (N,CROP,CROP), scalars (N,S)), without gradients; uncalibrated."""
+    import torch
+
+    with torch.no_grad():
+        x = torch.from_numpy(np.ascontiguousarray(crops[:, None], dtype=np.float32))
+        s = torch.from_numpy(np.ascontiguousarray(scalars, dtype=np.float32))
+        p = torch.softmax(net(x, s), dim=1)[:, 1]
+    return p.numpy().astype(float)
+
+
+def jaw_inputs(img: DepthImage, c: JawCandidates) -> tuple[np.ndarray, np.ndarray]:
+    """(crops (N,CROP,CROP), scalars (N,2)) of jaw candidates: the crop relative to the
+    jaw centre's depth; scalars: depth below the segment top / DEPTH_SCALE, opening /
+    5 cm."""
+    crops = crops_at(img, c.u, c.v, c.theta, c.depth, CROP_METRES["gqcnn-pj"])
+    scal = np.stack([(c.depth - c.top) / DEPTH_SCALE, c.opening / 0.05], axis=1)
+    return crops, scal.astype(np.float32)
+
+
+def suction_frame_angle(img: DepthImage, approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Image angle of each approach's horizontal direction and its tilt from the optical
+    axis (rad)."""
+    R = np.asarray(img.T, dtype=float)[:3, :3]
+    a_cam = approach @ R  # camera frame
+    theta = np.arctan2(a_cam[:, 1], a_cam[:, 0])
+    tilt = np.arccos(np.clip(a_cam[:, 2], -1.0, 1.0))
+    return theta, tilt
+
+
+def suction_inputs(img: DepthImage, c: SuctionCandidates) -> tuple[np.ndarray, np.ndarray]:
+    """(crops, scalars (N,1)) of suction candidates: the crop relative to the contact
+    depth, x along the approach's horizontal direction; scalar: tilt / 45 deg."""
+    theta, tilt = suction_frame_angle(img, c.approach)
+    crops = crops_at(img, c.u, c.v, theta, c.depth, CROP_METRES["gqcnn-suction"])
+    return crops, (tilt / MAX_TILT)[:, None].astype(np.float32)

@@ -1,0 +1,275 @@
+"""The cross-entropy-method grasp policy (:class:`GQCNNPolicy`) and the loading of a
+shipped checkpoint into one (:func:`load_gqcnn`).
+
+The policy samples candidates (:mod:`.sampler`), drops those the cheap collision checks
+reject (:mod:`.collision`) or that lie near a grasp tried before, scores the rest with the
+quality function (:mod:`.network`, mapped through :mod:`.calibration`), keeps the elite
+fraction and resamples around it (Gaussian perturbations of the elites, shrinking), a few
+rounds, and returns the best grasp in the world frame with quality = the (calibrated)
+probability, or None and why. Everything is deterministic given the seed. It is the only
+module that knows all the others: what chooses, apart from what proposes and what scores.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from primitives.grasp_parallel_jaw import ParallelJawSpec
+from primitives.learned.gqcnn.calibration import calibrated
+from primitives.learned.gqcnn.collision import jaw_clear, suction_clear, tool_axis_clear
+from primitives.learned.gqcnn.depth import DepthImage
+from primitives.learned.gqcnn.network import (
+    KINDS,
+    jaw_inputs,
+    network_factory,
+    probabilities,
+    suction_inputs,
+)
+from primitives.learned.gqcnn.sampler import (
+    MAX_TILT,
+    OFFSET_RANGE,
+    JawCandidates,
+    MaskGeometry,
+    SuctionCandidates,
+    jaw_from_lines,
+    sample_jaw_candidates,
+    sample_suction_candidates,
+    suction_at,
+)
+from primitives.types import ParallelJawGrasp, SuctionGrasp, SuctionSpec, vec3
+
+
+@dataclass(frozen=True)
+class CEMSettings:
+    """Cross-entropy method: ``initial`` samples, ``iterations`` rounds of ``per_round``
+    resamples around the ``elite`` fraction."""
+
+    initial: int = 128
+    iterations: int = 2
+    per_round: int = 48
+    elite: float = 0.2
+    jitter_px: float = 2.5
+    jitter_angle: float = math.radians(12.0)
+    jitter_offset: float = 0.004
+
+
+class GQCNNPolicy:
+    """A loaded GQ-CNN and its CEM policy (:meth:`plan`)."""
+
+    def __init__(self, net, kind: str, meta: dict | None = None) -> None:
+        self.net = net
+        self.kind = kind
+        self.meta = dict(meta or {})
+        self.pj_spec = ParallelJawSpec()
+        self.suction_spec = SuctionSpec()
+        self.cem = CEMSettings()
+        self.last: tuple | None = None  # (image, candidates, qualities, object id)
+        cal = self.meta.get("calibration")
+        self.calibration = (float(cal[0]), float(cal[1])) if cal and len(cal) == 2 else None
+
+    def predict(self, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
+        """Probability of success (N,) of each input: the network's, mapped through the
+        checkpoint's rollout calibration where it has one (see :func:`calibrated`)."""
+        if len(crops) == 0:
+            return np.zeros(0)
+        return calibrated(probabilities(self.net, crops, scalars), self.calibration)
+
+    def plan(
+        self,
+        depth: np.ndarray | DepthImage,
+        K: np.ndarray,
+        T_world_camera: np.ndarray,
+        mask: np.ndarray,
+        object_id: int,
+        floor_z: float = 0.0,
+        seed: int = 0,
+        exclude: np.ndarray | None = None,
+        exclude_radius: float = 0.01,
+    ) -> tuple[ParallelJawGrasp | SuctionGrasp | None, str]:
+        """The best grasp on the object of ``mask`` (world frame) and "", or None and why."""
+        img = (
+            depth
+            if isinstance(depth, DepthImage)
+            else DepthImage.of(depth, K, T_world_camera, floor_z)
+        )
+        geom = MaskGeometry(mask)
+        if int(geom.mask.sum()) < 10:
+            return None, "the object's mask is too small to plan a grasp on"
+        rng = np.random.default_rng([int(seed), int(object_id), 0x6C])
+        ex = (
+            None
+            if exclude is None or len(exclude) == 0
+            else np.asarray(exclude, float).reshape(-1, 3)
+        )
+        if self.kind == "gqcnn-pj":
+            return self._plan_jaw(img, geom, object_id, rng, ex, exclude_radius)
+        return self._plan_suction(img, geom, object_id, rng, ex, exclude_radius)
+
+    def _scored(self, crops, scal, ok, points, ex, exr) -> np.ndarray:
+        """Network probabilities of the candidates that passed ``ok`` and are not near a
+        failed grasp in ``ex``; -1 for the others."""
+        if ex is not None and len(points):
+            ok &= ~_near(points, ex, exr)
+        q = np.full(len(ok), -1.0)
+        if ok.any():
+            q[ok] = self.predict(crops[ok], scal[ok])
+        return q
+
+    def _cem(self, cand, q, perturb, score, rng):
+        """Rounds of resampling around the elite fraction (perturbations shrinking)."""
+        cem = self.cem
+        for it in range(cem.iterations):
+            n_el = max(2, int(round(cem.elite * len(cand))))
+            el = np.argsort(-q, kind="stable")[:n_el]
+            el = el[q[el] >= 0]
+            pick = el[rng.integers(0, len(el), size=cem.per_round)]
+            new = perturb(cand, pick, 0.6**it)
+            if len(new) == 0:
+                break
+            cand = type(cand).concat([cand, new])
+            q = np.concatenate([q, score(new)])
+        return cand, q
+
+    # -- parallel jaw ---------------------------------------------------------------
+    def _score_jaw(self, img, c: JawCandidates, ex, exr) -> np.ndarray:
+        crops, scal = jaw_inputs(img, c)
+        ok = jaw_clear(crops, c, self.pj_spec)
+        return self._scored(crops, scal, ok, img.point(c.u, c.v, c.depth), ex, exr)
+
+    def _plan_jaw(self, img, geom, object_id, rng, ex, exr):
+        spec = self.pj_spec
+        cand = sample_jaw_candidates(img, geom, self.cem.initial, rng, spec)
+        if len(cand) == 0:
+            return None, "no antipodal pair on the object's mask fits the gripper"
+        q = self._score_jaw(img, cand, ex, exr)
+        if (q < 0).all():
+            return None, f"all {len(cand)} sampled jaw grasps collide or were tried before"
+        cand, q = self._cem(
+            cand,
+            q,
+            lambda c, pick, f: perturb_jaws(img, geom, c, pick, rng, self.cem, f, spec),
+            lambda c: self._score_jaw(img, c, ex, exr),
+            rng,
+        )
+        self.last = (img, cand, q, int(object_id))
+        return self.grasp_of(int(np.argmax(q))), ""
+
+    def grasp_of(self, k: int) -> ParallelJawGrasp | SuctionGrasp:
+        """Candidate ``k`` of the last plan as a world grasp with its quality (the plan
+        returns the best; evaluations execute others too)."""
+        img, cand, q, object_id = self.last
+        if isinstance(cand, SuctionCandidates):
+            return SuctionGrasp(
+                object_id=object_id,
+                point=vec3(cand.points[k]),
+                approach=vec3(cand.approach[k]),
+                quality=float(q[k]),
+            )
+        best = cand.take(np.array([k]))
+        centre = img.point(best.u, best.v, best.depth)[0]
+        axis = img.image_dir_to_world(best.theta)[0]
+        approach = img.T[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        approach = approach - (approach @ axis) * axis
+        approach /= np.linalg.norm(approach)
+        return ParallelJawGrasp(
+            object_id=object_id,
+            center=vec3(centre),
+            axis=vec3(axis),
+            approach=vec3(approach),
+            width=float(best.opening[0]),
+            quality=float(q[k]),
+        )
+
+    # -- suction ----------------------------------------------------------------------
+    def _score_suction(self, img, c: SuctionCandidates, ex, exr) -> np.ndarray:
+        crops, scal = suction_inputs(img, c)
+        ok = suction_clear(crops, scal[:, 0] * MAX_TILT, self.suction_spec)
+        ok[ok] = tool_axis_clear(img, c.points[ok], c.approach[ok], self.suction_spec)
+        return self._scored(crops, scal, ok, c.points, ex, exr)
+
+    def _plan_suction(self, img, geom, object_id, rng, ex, exr):
+        cand = sample_suction_candidates(img, geom, self.cem.initial, rng)
+        if len(cand) == 0:
+            return (
+                None,
+                "no point of the object's mask faces within "
+                f"{math.degrees(MAX_TILT):.0f}° of the camera",
+            )
+        q = self._score_suction(img, cand, ex, exr)
+        if (q < 0).all():
+            return None, f"all {len(cand)} sampled suction points are blocked or were tried before"
+        cand, q = self._cem(
+            cand,
+            q,
+            lambda c, pick, f: perturb_suction(img, geom, c, pick, rng, self.cem, f),
+            lambda c: self._score_suction(img, c, ex, exr),
+            rng,
+        )
+        self.last = (img, cand, q, int(object_id))
+        return self.grasp_of(int(np.argmax(q))), ""
+
+
+def perturb_jaws(
+    img: DepthImage,
+    geom: MaskGeometry,
+    c: JawCandidates,
+    pick: np.ndarray,
+    rng: np.random.Generator,
+    cem: CEMSettings,
+    scale: float = 1.0,
+    spec: ParallelJawSpec | None = None,
+) -> JawCandidates:
+    """Jaw candidates resampled around ``c[pick]``: centre, angle and depth offset moved by
+    Gaussian noise of the CEM's jitters times ``scale``, then re-fitted to the mask."""
+    n = len(pick)
+    offset = np.clip(
+        c.depth[pick] - c.top[pick] + rng.normal(0, cem.jitter_offset * scale, n), *OFFSET_RANGE
+    )
+    return jaw_from_lines(
+        img,
+        geom,
+        c.u[pick] + rng.normal(0, cem.jitter_px * scale, n),
+        c.v[pick] + rng.normal(0, cem.jitter_px * scale, n),
+        c.theta[pick] + rng.normal(0, cem.jitter_angle * scale, n),
+        offset,
+        spec or ParallelJawSpec(),
+    )
+
+
+def perturb_suction(
+    img: DepthImage,
+    geom: MaskGeometry,
+    c: SuctionCandidates,
+    pick: np.ndarray,
+    rng: np.random.Generator,
+    cem: CEMSettings,
+    scale: float = 1.0,
+) -> SuctionCandidates:
+    """Suction candidates resampled around ``c[pick]`` (pixel moved by the CEM's jitter
+    times ``scale``; the normal re-read from the depth)."""
+    n = len(pick)
+    return suction_at(
+        img,
+        geom,
+        c.u[pick] + rng.normal(0, cem.jitter_px * scale, n),
+        c.v[pick] + rng.normal(0, cem.jitter_px * scale, n),
+    )
+
+
+def _near(P: np.ndarray, Q: np.ndarray, radius: float) -> np.ndarray:
+    d2 = ((P[:, None, :] - Q[None, :, :]) ** 2).sum(axis=2)
+    return (d2 <= radius * radius).any(axis=1)
+
+
+def load_gqcnn(path: str | Path, kind: str) -> GQCNNPolicy:
+    """The GQ-CNN policy of checkpoint ``path`` (CheckpointError if missing or corrupt)."""
+    from primitives.learned.checkpoint import build
+
+    if kind not in KINDS:
+        raise ValueError(f"unknown GQ-CNN kind {kind!r} (known: {', '.join(KINDS)})")
+    net, meta = build(path, kind, network_factory(kind))
+    return GQCNNPolicy(net, kind, meta)
