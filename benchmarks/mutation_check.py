@@ -863,8 +863,8 @@ MUTATIONS = [
     Mutation(
         "plural_objects",
         "bt_search/leaves/grasping.py",
-        'on = counted(n, "object") if n == 1 else f"any of {n} objects"',
-        'on = f"any of {n} objects"',
+        'on = counted(n, noun) if n == 1 else f"any of {n} {noun}s"',
+        'on = f"any of {n} {noun}s"',
         "'no collision-free grasp on any of 1 objects'",
     ),
     Mutation(

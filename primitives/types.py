@@ -130,6 +130,22 @@ class TargetView:
 
 
 @dataclass(frozen=True)
+class GivenSegmentation:
+    """The ablation's oracle segmentation: what a perfect segmenter and recognizer would
+    say of one observation, and nothing more (no poses, meshes or amodal masks).
+
+    ``masks`` the simulator's visible (modal) mask of every object in the bin, with its
+    true object id (``ObjectMask.score`` 0); ``target_id`` the target's id (None once it
+    has left the bin). Set only by the simulated bin's ablation stage ``masks="true"``
+    (image-only perception), so the cost of learned segmentation and recognition can be
+    measured apart from the image grasp planner's; never set on a robot.
+    """
+
+    masks: tuple[ObjectMask, ...] = field(repr=False)
+    target_id: int | None
+
+
+@dataclass(frozen=True)
 class Observation:
     """One look at the bin from the overhead camera.
 
@@ -137,7 +153,9 @@ class Observation:
     sensor returned nothing; K (3,3) intrinsics in pixels; T_world_camera (4,4) camera
     pose (OpenCV convention: x right, y down, z forward). ``bin`` is the known workspace.
     ``ground_truth`` only in sim (and not with image-only perception); ``target_views``
-    the k reference images of the target the recognizer compares masks with.
+    the k reference images of the target the recognizer compares masks with; ``given``
+    the ablation's oracle masks and target (:class:`GivenSegmentation`), only from a
+    simulated bin asked for them, never on a robot.
     """
 
     rgb: np.ndarray = field(repr=False)
@@ -147,6 +165,7 @@ class Observation:
     bin: BinGeometry = BinGeometry()
     ground_truth: GroundTruth | None = field(default=None, repr=False)
     target_views: tuple[TargetView, ...] = field(default=(), repr=False)
+    given: GivenSegmentation | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)

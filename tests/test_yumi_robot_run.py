@@ -93,7 +93,7 @@ def test_a_dry_run_of_n_timesteps_and_its_json(vc, tmp_path, capsys):
     cap = capsys.readouterr()
     record = json.loads(cap.out)
     assert record["dry_run"] == 2 and record["moved"] is False
-    assert [p["summary"].split(" (")[0] for p in record["plans"]] == ["push on object 1"] * 2
+    assert [p["summary"].split(" (")[0] for p in record["plans"]] == ["push on mask 1"] * 2
     # the requests of the JSON are the ones printed on stderr, step by step
     steps = [re.match(r"^ +\d+\. .{20} (.*)$", ln) for ln in cap.err.splitlines()]
     printed = [m.group(1) for m in steps if m]

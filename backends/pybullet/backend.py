@@ -41,8 +41,10 @@ from primitives.geometry import quat_to_matrix
 from primitives.types import (
     Action,
     BinGeometry,
+    GivenSegmentation,
     GroundTruth,
     Mesh,
+    ObjectMask,
     ObjectState,
     Observation,
 )
@@ -54,6 +56,38 @@ SENSOR_STREAM = 0x5E45
 """Mixed into the reset seed for the sensor noise and the target's reference views."""
 PERCEPTIONS = ("ground_truth", "image")
 Perception = Literal["ground_truth", "image"]
+MASKS = ("learned", "true")
+Masks = Literal["learned", "true"]
+
+
+def check_ablation(perception: str, masks: str, sensor_noise: bool) -> None:
+    """ValueError, one line, for ablation stages that are not ones: an unknown ``masks``,
+    a ``sensor_noise`` that is no bool, or ``masks="true"`` / ``sensor_noise=False``
+    without image-only perception (ground-truth perception already has both)."""
+    if masks not in MASKS:
+        raise ValueError(f"unknown masks {masks!r} (known: {', '.join(MASKS)})")
+    if not isinstance(sensor_noise, bool):
+        raise ValueError(f"sensor_noise must be True or False, got {sensor_noise!r}")
+    if perception != "image" and (masks != "learned" or not sensor_noise):
+        given = "masks='true'" if masks != "learned" else "sensor_noise=False"
+        raise ValueError(
+            f"{given} is an ablation stage of image-only perception: it needs perception='image'"
+        )
+
+
+class _DrawsOnly:
+    """A sensor model that draws what ``sensor`` draws and returns the rendering untouched:
+    noise-free target views at the poses the noisy ones have (the views' poses and noise
+    come from one generator, :func:`~backends.pybullet.views.render_target_views`)."""
+
+    def __init__(self, sensor: SensorNoise) -> None:
+        self.sensor = sensor
+
+    def apply(
+        self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        self.sensor.apply(rgb, depth, K, rng)
+        return rgb, depth
 
 
 def object_set_stamp(objects: ObjectSet) -> dict[str, str]:
@@ -64,6 +98,14 @@ def object_set_stamp(objects: ObjectSet) -> dict[str, str]:
     if source is not None:
         stamp["path"] = str(Path(source).resolve())
     return stamp
+
+
+def given_segmentation(truth: GroundTruth) -> GivenSegmentation:
+    """The ablation's oracle (``masks="true"``): every object's visible mask with its true
+    id, and the target's id; ``segment`` keeps those of at least ``min_area`` pixels, as
+    it does the ground truth's."""
+    masks = tuple(ObjectMask.from_mask(o.id, o.modal) for o in truth.objects)
+    return GivenSegmentation(masks=masks, target_id=truth.target_id)
 
 
 class PybulletBackend:
@@ -84,6 +126,16 @@ class PybulletBackend:
     through the sensor model ``sensor``, ``target_views`` reference images of the target,
     and no ground truth; the backend still knows the truth for :meth:`status` and the
     metrics, and :meth:`observe_with_truth` gives both, for making training data).
+
+    Two ablation stages, with ``perception="image"`` only (a ValueError otherwise), let a
+    study measure what each stage of the image pipeline costs on the same heaps:
+    ``masks="true"`` (default ``"learned"``) puts the simulator's visible masks with their
+    true object ids and the target's id in the observation's ``given``
+    (:class:`~primitives.types.GivenSegmentation`: no poses, meshes or amodal masks), so
+    ``segment`` and ``recognize_target`` with ``method: auto`` take them instead of the
+    learned segmenter and recognizer, and the grasps are still planned on the images;
+    ``sensor_noise=False`` (default True) gives the exact rendering (nothing drawn, no
+    dropout) and noise-free target views (the same poses as the noisy ones).
     """
 
     name = "pybullet"
@@ -102,10 +154,15 @@ class PybulletBackend:
         perception: Perception = "ground_truth",
         sensor: SensorNoise | None = None,
         target_views: int = 5,
+        masks: Masks = "learned",
+        sensor_noise: bool = True,
     ) -> None:
         if perception not in PERCEPTIONS:
             raise ValueError(f"unknown perception {perception!r} (known: {', '.join(PERCEPTIONS)})")
+        check_ablation(perception, masks, sensor_noise)
         self.perception: Perception = perception
+        self.masks: Masks = masks
+        self.sensor_noise = sensor_noise
         self.sensor = sensor if sensor is not None else SensorNoise()
         self.n_target_views = int(target_views)
         self._sensor_rng = np.random.default_rng(0)
@@ -292,11 +349,14 @@ class PybulletBackend:
 
     def observe(self) -> Observation:
         """RGB-D image of the bin: with ground truth for every object still in it, or (with
-        ``perception="image"``) through the sensor model, with the target's reference views
-        and no ground truth."""
+        ``perception="image"``) through the sensor model (exact with ``sensor_noise``
+        off), with the target's reference views and no ground truth; with ``masks="true"``
+        the true visible masks and target id in ``given``."""
         if self.perception == "ground_truth":
             return self._observe()
-        return dataclasses.replace(self.observe_with_truth(), ground_truth=None)
+        obs = self.observe_with_truth(noisy=self.sensor_noise)
+        given = given_segmentation(obs.ground_truth) if self.masks == "true" else None
+        return dataclasses.replace(obs, ground_truth=None, given=given)
 
     def observe_with_truth(self, noisy: bool = True) -> Observation:
         """The observation through the sensor model (``noisy``) and its ground truth, with
@@ -311,7 +371,8 @@ class PybulletBackend:
 
     def target_views(self) -> tuple:
         """``target_views`` reference images of the heap's target alone (made once a reset,
-        from the reset seed; see :mod:`backends.pybullet.views`)."""
+        from the reset seed; see :mod:`backends.pybullet.views`); with ``sensor_noise``
+        off, the same views without the sensor's colour noise."""
         heap = self._require_heap()
         if not self._views and self.n_target_views > 0:
             t0 = time.perf_counter()
@@ -325,7 +386,7 @@ class PybulletBackend:
                 rng,
                 self.bin,
                 self.camera,
-                self.sensor,
+                self.sensor if self.sensor_noise else _DrawsOnly(self.sensor),
                 world=self._views_world,
             )
             self.timers["rendering"] += time.perf_counter() - t0

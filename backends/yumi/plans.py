@@ -118,7 +118,7 @@ class MotionPlan:
     def describe(self) -> str:
         """The plan as lines a person can check before it runs (``--dry-run``)."""
         a = self.action
-        head = f"{a.primitive} on object {a.object_id} (q={a.quality:.2f}): {self.arm} arm, "
+        head = f"{a.primitive} on mask {a.object_id} (q={a.quality:.2f}): {self.arm} arm, "
         head += f"{self.tool} tool, {len(self.steps)} steps" + (
             f"; {self.note}" if self.note else ""
         )

@@ -1,7 +1,7 @@
 """``bt-search bench``: every tree on every heap, in parallel, with a report.
 
 bt-search bench TREE... (--heaps FILE... | --heap-size N... --count K) [--seed S]
-                [--objects SET] [--split SPLIT] [--perception P]
+                [--objects SET] [--split SPLIT] [--perception P [--masks M] [--sensor-noise N]]
                 [--workers W] [--ray ADDRESS] [--set K=V ...] [--trace-first K]
                 [--supervisor script:RULE] [--skip-corrupt] --out DIR
 bt-search bench --report DIR [--skip-corrupt]   # rebuild the report from DIR/results.jsonl

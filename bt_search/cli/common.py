@@ -11,6 +11,7 @@ from bt_search.errors import DatasetError, UsageError
 __all__ = [
     "EXIT_USAGE",
     "TREES_DIR",
+    "ablation_options",
     "add_backend_options",
     "add_objects_option",
     "backend_options",
@@ -51,11 +52,13 @@ DEFAULT_OBJECTS = "concave"
 DEFAULT_OBJECT_SET, named here so that every command need not import the backend to
 parse its flags)."""
 PERCEPTIONS = ("ground_truth", "image")
+MASKS = ("learned", "true")
+SENSOR_NOISE = {"on": True, "off": False}
 
 
 def add_backend_options(q: argparse.ArgumentParser, perception: bool = True) -> None:
-    """``--objects``, ``--split`` (and ``--perception``) for commands that make a simulated
-    bin."""
+    """``--objects``, ``--split`` (and ``--perception`` with its ablation stages ``--masks``
+    and ``--sensor-noise``) for commands that make a simulated bin."""
     add_objects_option(q)
     q.add_argument(
         "--split",
@@ -71,6 +74,21 @@ def add_backend_options(q: argparse.ArgumentParser, perception: bool = True) -> 
             default=None,
             help="ground_truth (the default: the paper's simulation) or image: the tree sees "
             "only noisy images and the target's reference views, as on a robot",
+        )
+        q.add_argument(
+            "--masks",
+            choices=MASKS,
+            default=None,
+            help="with --perception image: learned (the default: the segmenter and the "
+            "recognizer) or true: the simulator's visible masks and the target's id, the "
+            "grasps still planned on the images (an ablation stage, docs/perception.md)",
+        )
+        q.add_argument(
+            "--sensor-noise",
+            choices=tuple(SENSOR_NOISE),
+            default=None,
+            help="with --perception image: on (the default: images through the sensor "
+            "model) or off: the exact rendering, no dropout (an ablation stage)",
         )
 
 
@@ -95,10 +113,30 @@ def backend_options(args: argparse.Namespace) -> dict:
     options = {
         k: getattr(args, k) for k in ("split", "perception") if getattr(args, k, None) is not None
     }
+    options.update(ablation_options(args))
     objects = getattr(args, "objects", None)
     if objects is None and getattr(args, "backend", "pybullet") != "pybullet":
         return options
     return with_objects(options, objects)
+
+
+def ablation_options(args: argparse.Namespace) -> dict:
+    """``masks`` and ``sensor_noise`` (a bool) where ``--masks`` and ``--sensor-noise`` are
+    given, so that a command without them makes the records it always made. UsageError
+    when one is given without ``--perception image``: the stages are those of image-only
+    perception (ground-truth runs already see true masks and exact images)."""
+    options: dict = {}
+    masks, noise = getattr(args, "masks", None), getattr(args, "sensor_noise", None)
+    if masks is not None:
+        options["masks"] = masks
+    if noise is not None:
+        options["sensor_noise"] = SENSOR_NOISE[noise]
+    if options and getattr(args, "perception", None) != "image":
+        flag = f"--masks {masks}" if masks is not None else f"--sensor-noise {noise}"
+        raise UsageError(
+            f"{flag} is an ablation stage of image-only perception: add --perception image"
+        )
+    return options
 
 
 def with_objects(options: dict, spec: str | None) -> dict:

@@ -179,8 +179,9 @@ def run_one(
             )
             images = []
             for i, (obs, step, by, seen) in enumerate(frames, 1):
+                on = step.object if step.mask is None else step.on  # ground truth: "on 3"
                 cap = (
-                    f"{i}: {step.primitive} on {step.object} q={step.quality:.2f}"
+                    f"{i}: {step.primitive} on {on} q={step.quality:.2f}"
                     + (f" ({by})" if by else "")
                     + f" -> {step.outcome}"
                 )
@@ -277,6 +278,8 @@ TIMERS_SHOWN = ("physics", "rendering", "planning", "perception")
 def _print_result(result, out: Path | None, robot: bool = False) -> None:
     """The result as lines a person reads. ``robot``: the bin is a real one (no heap was
     generated, so no heap seed to show; the backend's own timers, such as ``motion``)."""
+    from bt_search.run.state import object_words
+
     counts = ", ".join(f"{v} {k}" for k, v in result.action_counts().items() if v)
     verdict = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
     vis = result.target_visible_fraction
@@ -295,7 +298,8 @@ def _print_result(result, out: Path | None, robot: bool = False) -> None:
     for i, s in enumerate(result.steps, 1):
         mark = " [target]" if s.target else ""
         print(
-            f"  {i:2d}. {s.primitive:12s} object {s.object:2d}{mark:9s} q={s.quality:.2f} "
+            f"  {i:2d}. {s.primitive:12s} {object_words(s.mask, s.object, 2)}{mark:9s} "
+            f"q={s.quality:.2f} "
             f"v_t={s.v_t:.2f} R={s.reward:+.2f}  {s.outcome}"
         )
     if not result.success:
@@ -367,10 +371,7 @@ def _print_dry_run(args: argparse.Namespace, plans: list, result) -> int:
     nothing moved; ``result`` is the episode if the tree ended before its last plan."""
     made = [{"summary": p.describe().splitlines()[0], "requests": p.requests()} for p in plans]
     if result is not None:  # the tree ended before planning all the timesteps asked for
-        made = [
-            {"summary": f"{s.primitive} on object {s.object} (q={s.quality:.2f})"}
-            for s in result.steps
-        ]
+        made = [{"summary": f"{s.primitive} on {s.on} (q={s.quality:.2f})"} for s in result.steps]
         ended = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
         why = f"the tree ended after {len(made)} plan(s): {ended}: {result.failure_message}"
     else:

@@ -7,6 +7,7 @@ import py_trees
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
 from bt_search.leaves.ranking import occluder_scores
+from bt_search.leaves.words import named
 
 Status = py_trees.common.Status
 
@@ -42,11 +43,14 @@ class TargetInBin(Leaf, leaf_name="target_in_bin"):
 class TargetVisible(Leaf, leaf_name="target_visible"):
     """SUCCESS if a mask was recognised as the target in this look, else FAILURE."""
 
-    READS = ("target_id",)
+    READS = ("observation", "target_id")
 
     def update(self) -> Status:
         target = self.bb.target_id
-        self.feedback_message = f"target is object {target}" if target is not None else "hidden"
+        found = target is not None
+        self.feedback_message = (
+            f"target is {named(self.bb.observation, target)}" if found else "hidden"
+        )
         return Status.SUCCESS if target is not None else Status.FAILURE
 
 

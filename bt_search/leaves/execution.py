@@ -5,7 +5,7 @@ from __future__ import annotations
 import py_trees
 
 from bt_search.language.leaf import Leaf
-from bt_search.run.state import StepRecord
+from bt_search.run.state import StepRecord, acted_ids
 
 Status = py_trees.common.Status
 
@@ -46,13 +46,13 @@ class Execute(Leaf, leaf_name="execute"):
             if target is not None:
                 best, _ = self.services["planner"].best_grasp(obs, target)
                 v_t = best.quality if best is not None else 0.0
-            self._pending = (action, v_t, target)
+            self._pending = (action, v_t, target, obs)
             self.backend.start(action)
         result = self.backend.poll()
         if result is None:
             self.feedback_message = f"{self._pending[0].primitive} running"
             return Status.RUNNING
-        action, v_t, target = self._pending
+        action, v_t, target, obs = self._pending
         self._pending = None
         status = self.backend.status()
         # on the target: by the world's truth where the backend knows it (a simulation),
@@ -63,20 +63,23 @@ class Execute(Leaf, leaf_name="execute"):
             on_target = touched == true_target
         else:
             on_target = action.object_id == target
-        episode.steps.append(
-            StepRecord(
-                primitive=action.primitive,
-                object=action.object_id,
-                quality=float(action.quality),
-                outcome=result.outcome,
-                v_t=v_t,
-                target=on_target,
-                message=result.message,
-                action=action,
-                removed=tuple(result.removed),
-                displacement=getattr(result, "displacement", None),
-            )
+        # the mask the tree chose and the object acted on (one and the same with ground
+        # truth; with image-only perception the object is the one the backend touched)
+        mask, acted = acted_ids(obs, action.object_id, touched)
+        step = StepRecord(
+            primitive=action.primitive,
+            object=acted,
+            quality=float(action.quality),
+            outcome=result.outcome,
+            v_t=v_t,
+            target=on_target,
+            message=result.message,
+            action=action,
+            removed=tuple(result.removed),
+            displacement=getattr(result, "displacement", None),
+            mask=mask,
         )
+        episode.steps.append(step)
         episode.push_streak = episode.push_streak + 1 if action.primitive == "push" else 0
         # a backend that cannot see the target (a robot: target_in_bin None) has extracted
         # it when a grasp lifted the mask the tree recognised as the target
@@ -87,8 +90,7 @@ class Execute(Leaf, leaf_name="execute"):
         episode.target_lost = status.target_in_bin is False and not status.target_extracted
         self.bb.result = result
         self.bb.action = None
-        self.feedback_message = (
-            f"{action.primitive} on object {action.object_id}: {result.outcome}"
-            + (f" ({result.message})" if result.message else "")
+        self.feedback_message = f"{action.primitive} on {step.on}: {result.outcome}" + (
+            f" ({result.message})" if result.message else ""
         )
         return Status.SUCCESS

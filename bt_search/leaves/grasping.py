@@ -6,7 +6,7 @@ import py_trees
 
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
-from bt_search.leaves.words import counted
+from bt_search.leaves.words import counted, id_noun, named
 from bt_search.run.planning import GRASP_POLICIES, PLANNERS
 
 OBJECT_FILTERS = ("all", "target", "others")
@@ -111,23 +111,23 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
                 self.bb.action = grasp
                 q = grasp.quality
                 self.feedback_message = (
-                    f"{grasp.primitive} on object {object_id} quality {q:.2f} >= {t:.2f}"
+                    f"{grasp.primitive} on {named(obs, object_id)} quality {q:.2f} >= {t:.2f}"
                 )
                 return Status.SUCCESS
             if best_seen is None or grasp.quality > best_seen[0]:
                 best_seen = (grasp.quality, object_id)
         self.bb.action = None
-        n = len(candidates)
+        n, noun = len(candidates), id_noun(obs)
         if best_seen is None:
-            on = counted(n, "object") if n == 1 else f"any of {n} objects"
+            on = counted(n, noun) if n == 1 else f"any of {n} {noun}s"
             self.feedback_message = f"no collision-free grasp on {on}"
         else:
             self.feedback_message = (
-                f"no grasp reaches its threshold on {counted(n, 'object')} "
-                f"(best {best_seen[0]:.2f} on object {best_seen[1]})"
+                f"no grasp reaches its threshold on {counted(n, noun)} "
+                f"(best {best_seen[0]:.2f} on {named(obs, best_seen[1])})"
             )
         if skipped in candidates:
-            self.feedback_message += f" (object {skipped} passed over: its grasp just failed)"
+            self.feedback_message += f" ({named(obs, skipped)} passed over: its grasp just failed)"
         return Status.FAILURE
 
     def _failed_grasps(self, object_id: int) -> dict[str, tuple[tuple[float, float, float], ...]]:
@@ -135,7 +135,7 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         primitive): jaw centres and suction contacts as commanded."""
         out: dict[str, list] = {}
         for s in self.bb.episode.steps:
-            if s.object != object_id or not _failed_grasp(s):
+            if s.chosen != object_id or not _failed_grasp(s):
                 continue
             a = s.action
             point = getattr(a, "center", None) or getattr(a, "point", None)
@@ -147,5 +147,5 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         """The object of the previous timestep's grasp if it did not lift anything."""
         steps = self.bb.episode.steps
         if steps and _failed_grasp(steps[-1]):
-            return steps[-1].object
+            return steps[-1].chosen
         return None

@@ -10,6 +10,7 @@ from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
 from bt_search.leaves.grasping import POLICIES_ARG
 from bt_search.leaves.pushing import CENTER_ARG
+from bt_search.leaves.words import named
 from bt_search.run.supervisor import Choice, Question
 
 Status = py_trees.common.Status
@@ -72,8 +73,9 @@ class HumanSelect(Leaf, leaf_name="human_select"):
             return Status.FAILURE
         sup.rejected = None
         drawn = f" (largest overlap with region {list(choice.region)})" if choice.region else ""
+        on = named(self.bb.observation, choice.object)
         self.feedback_message = (
-            f"{sup.name}: {choice.primitive} object {choice.object}{drawn} -> "
+            f"{sup.name}: {choice.primitive} {on}{drawn} -> "
             f"{action.primitive} quality {action.quality:.2f}"
         )
         return Status.SUCCESS
@@ -86,7 +88,7 @@ class HumanSelect(Leaf, leaf_name="human_select"):
         return Question(
             visible={i: int(m.area) for i, m in masks.items()},
             target_id=self.bb.target_id,
-            last_step=(last.object, last.primitive, last.outcome) if last else None,
+            last_step=(last.chosen, last.primitive, last.outcome) if last else None,
             rejected=rejected,
             step=len(steps),
             masks={i: m.mask for i, m in masks.items()},  # a drawn region -> an object
@@ -97,17 +99,18 @@ class HumanSelect(Leaf, leaf_name="human_select"):
         if choice.primitive == "give_up":
             return None, "the supervisor gave up"
         oid = choice.object
-        if oid not in masks:
-            return None, f"object {oid} is not visible (visible: {sorted(masks)})"
-        planner = self.services["planner"]
         obs = self.bb.observation
+        on = named(obs, oid)
+        if oid not in masks:
+            return None, f"{on} is not visible (visible: {sorted(masks)})"
+        planner = self.services["planner"]
         if choice.primitive == "push":
             push, reason = planner.push(obs, masks[oid], self.args["center"])
-            return push, "" if push is not None else f"no valid push on object {oid}: {reason}"
+            return push, "" if push is not None else f"no valid push on {on}: {reason}"
         grasp, reason = planner.best_grasp(obs, oid, tuple(self.args["policies"]))
         if grasp is None:
-            return None, f"no collision-free grasp on object {oid}: {reason}"
+            return None, f"no collision-free grasp on {on}: {reason}"
         if grasp.quality < self.args["threshold"]:
             t = self.args["threshold"]
-            return None, f"best grasp on object {oid} has quality {grasp.quality:.2f} < {t:.2f}"
+            return None, f"best grasp on {on} has quality {grasp.quality:.2f} < {t:.2f}"
         return grasp, ""

@@ -6,7 +6,7 @@ import py_trees
 
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
-from bt_search.leaves.words import counted
+from bt_search.leaves.words import counted, named
 from bt_search.run.perception import RECOGNIZE_METHODS, SEGMENT_METHODS
 from primitives.types import ObjectMask
 
@@ -57,8 +57,10 @@ class Segment(_Perceiving, leaf_name="segment"):
 
     ``ground_truth`` uses the simulator's modal masks (the paper's simulation skips
     perception); ``learned`` the depth segmenter trained here (``models/segmenter.pt``);
-    ``classical`` the depth-discontinuity and connected-region baseline; ``auto`` picks
-    ground truth where the backend has it, else ``learned``.
+    ``classical`` the depth-discontinuity and connected-region baseline; ``given`` the
+    simulator's visible masks that an ablation run hands over without the rest of the
+    ground truth (``--masks true``); ``auto`` picks ground truth where the backend has it,
+    else the given masks where there are some, else ``learned``.
     SUCCESS: ``masks`` holds the visible objects (possibly none).
     """
 
@@ -91,7 +93,9 @@ class RecognizeTarget(_Perceiving, leaf_name="recognize_target"):
     """Score every mask against the target and mark the best one if it clears ``threshold``.
 
     ``siamese`` compares each mask's colour crop with the target's reference images
-    (``models/recognizer.pt``); ``auto`` uses ground truth where the backend has it.
+    (``models/recognizer.pt``); ``given`` takes the target id an ablation run hands over
+    (``--masks true``); ``auto`` uses ground truth where the backend has it, else the
+    given id where there is one, else ``siamese``.
 
     SUCCESS always (a search goes on when the target is hidden): ``target_id`` is the id
     of the recognised mask or None, and each mask carries its score.
@@ -116,5 +120,7 @@ class RecognizeTarget(_Perceiving, leaf_name="recognize_target"):
         found = best is not None and best.score >= self.args["threshold"]
         self.bb.masks = masks
         self.bb.target_id = best.id if found else None
-        self.feedback_message = f"target is object {best.id}" if found else "target not visible"
+        self.feedback_message = (
+            f"target is {named(obs, best.id)}" if found else "target not visible"
+        )
         return Status.SUCCESS

@@ -7,7 +7,7 @@ import py_trees
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
 from bt_search.leaves.grasping import OBJECT_FILTERS, select_objects
-from bt_search.leaves.words import counted
+from bt_search.leaves.words import counted, named
 
 Status = py_trees.common.Status
 
@@ -52,7 +52,7 @@ class PlanPush(Leaf, leaf_name="plan_push"):
             push, reason = planner.push(obs, masks[object_id], self.args["center"])
             if push is not None:
                 self.bb.action = push
-                self.feedback_message = f"push object {object_id}"
+                self.feedback_message = f"push {named(obs, object_id)}"
                 return Status.SUCCESS
             reasons.append(f"{object_id}: {reason}")
         self.bb.action = None

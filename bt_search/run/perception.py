@@ -4,7 +4,9 @@
 runner makes one if none is given). It runs the image-only methods on an observation and
 memoises per observation; the learned models are loaded on first use, from the shipped
 checkpoints (``models/``) unless told otherwise. A missing or corrupt checkpoint is a
-:class:`~bt_search.errors.SearchError` naming the file.
+:class:`~bt_search.errors.SearchError` naming the file. The method ``given`` takes the
+simulator's visible masks and target id that an ablation run puts in
+``Observation.given`` in place of the learned models (docs/perception.md, Ablation stages).
 """
 
 from __future__ import annotations
@@ -16,27 +18,39 @@ import numpy as np
 from bt_search.errors import SearchError
 from primitives.types import ObjectMask, Observation
 
-SEGMENT_METHODS = ("auto", "ground_truth", "learned", "classical")
-RECOGNIZE_METHODS = ("auto", "ground_truth", "siamese")
+SEGMENT_METHODS = ("auto", "ground_truth", "given", "learned", "classical")
+RECOGNIZE_METHODS = ("auto", "ground_truth", "given", "siamese")
+
+_GIVEN_NEEDS = "the ablation's true masks (the simulated bin's --perception image --masks true)"
 
 
 def resolve_segment(method: str, obs: Observation) -> str:
-    """``auto`` -> ground truth where the backend gives it, else the learned segmenter."""
+    """``auto`` -> ground truth where the backend gives it, else the given (oracle) masks
+    where the ablation gives them (``obs.given``), else the learned segmenter."""
     if method == "auto":
+        if obs.given is not None and obs.ground_truth is None:  # ground truth wins
+            return "given"
         return "ground_truth" if obs.ground_truth is not None else "learned"
     if method == "ground_truth" and obs.ground_truth is None:
         raise SearchError("segment method 'ground_truth' needs a simulated bin with ground truth")
+    if method == "given" and obs.given is None:
+        raise SearchError(f"segment method 'given' needs {_GIVEN_NEEDS}")
     return method
 
 
 def resolve_recognize(method: str, obs: Observation) -> str:
-    """``auto`` -> ground truth where the backend gives it, else the Siamese recognizer."""
+    """``auto`` -> ground truth where the backend gives it, else the given target id where
+    the ablation gives it (``obs.given``), else the Siamese recognizer."""
     if method == "auto":
+        if obs.given is not None and obs.ground_truth is None:  # ground truth wins
+            return "given"
         return "ground_truth" if obs.ground_truth is not None else "siamese"
     if method == "ground_truth" and obs.ground_truth is None:
         raise SearchError(
             "recognize_target method 'ground_truth' needs a simulated bin with ground truth"
         )
+    if method == "given" and obs.given is None:
+        raise SearchError(f"recognize_target method 'given' needs {_GIVEN_NEEDS}")
     return method
 
 
@@ -67,7 +81,9 @@ class Perception:
         return _LOADED[key]
 
     def segment(self, obs: Observation, method: str, min_area: int) -> tuple[ObjectMask, ...]:
-        """The visible objects as masks (ids are the heap's with ground truth, else 0..K-1)."""
+        """The visible objects as masks: ids are the heap's with ground truth and with the
+        given (oracle) masks, else 0..K-1. ``ground_truth`` and ``given`` keep the same
+        masks, those of at least ``min_area`` pixels."""
         method = resolve_segment(method, obs)
         if obs is not self._obs:
             self._obs, self._masks = obs, {}
@@ -80,6 +96,8 @@ class Perception:
                 for m in (ObjectMask.from_mask(o.id, o.modal) for o in obs.ground_truth.objects)
                 if m.area >= min_area
             )
+        elif method == "given":
+            masks = tuple(m for m in obs.given.masks if m.area >= min_area)
         else:
             labels = self.labels(obs, method)
             area = np.bincount(labels.ravel())
@@ -105,9 +123,9 @@ class Perception:
     def scores(self, obs: Observation, masks: tuple[ObjectMask, ...], method: str) -> list[float]:
         """Each mask's target score in [0, 1]."""
         method = resolve_recognize(method, obs)
-        if method == "ground_truth":
-            target = obs.ground_truth.target_id
-            return [1.0 if m.id == target else 0.0 for m in masks]
+        if method in ("ground_truth", "given"):
+            truth = obs.ground_truth if method == "ground_truth" else obs.given
+            return [1.0 if m.id == truth.target_id else 0.0 for m in masks]
         if method == "siamese":
             if not obs.target_views:
                 raise SearchError(

@@ -20,12 +20,51 @@ from primitives.types import Action
 FAILURE_MODES = ("no_action", "step_limit", "target_lost", "push_streak")
 
 
+def masks_are_objects(obs: object) -> bool:
+    """Whether the ids of this look's masks are the heap's object ids: where the
+    observation carries ground truth, whose modal masks the tree segments with (the paper's
+    simulation). Without it (``--perception image``, a robot) a mask id is the segmenter's
+    0..K-1 of this look and says nothing of which object lies there. No look (None): ids
+    are taken for object ids, as they were before image-only perception. The one place
+    that decides; :func:`acted_ids` and every message that names an id go by it."""
+    return obs is None or getattr(obs, "ground_truth", None) is not None
+
+
+def acted_ids(
+    obs: object, chosen: int, touched: int | None = None
+) -> tuple[int | None, int | None]:
+    """``(mask, object)`` of an action the tree chose on id ``chosen`` in look ``obs``:
+    ``(None, chosen)`` where the masks are objects (:func:`masks_are_objects`); else
+    ``(chosen, touched)``: the mask, and the object the backend says the action physically
+    acted on (``ActionResult.touched``), None where it cannot tell (a robot, an action
+    not yet made, nothing under the tool)."""
+    if masks_are_objects(obs):
+        return None, chosen
+    return chosen, touched
+
+
+def object_words(mask: int | None, object: int | None, width: int = 0) -> str:
+    """How a message names what an action is on, from :func:`acted_ids`: ``object 5``
+    (mask ids are object ids), ``mask 2 (object 5)`` (image-only perception in
+    simulation), ``mask 2`` (the object is not known). A mask id is never called an
+    object. ``width``: the least digits of each id, padded with spaces (a column)."""
+    if mask is None:
+        return f"object {object:{width}}"
+    return f"mask {mask:{width}}" + ("" if object is None else f" (object {object:{width}})")
+
+
 @dataclass
 class StepRecord:
-    """One executed action: what, on which object, how good, and what happened."""
+    """One executed action: what, on which object, how good, and what happened.
+
+    ``object`` is the heap's object id the action acted on and ``mask`` is None where the
+    tree's masks are the objects (ground truth). With image-only perception ``mask`` is
+    the id of the mask the tree chose (the segmenter's, of that look) and ``object`` the
+    object the backend says the action acted on, None where it cannot tell (a robot, or
+    nothing under the tool): :func:`acted_ids`."""
 
     primitive: str
-    object: int
+    object: int | None
     quality: float
     outcome: str
     v_t: float
@@ -37,11 +76,27 @@ class StepRecord:
     displacement: float | None = None
     """How far (m) the action moved the object it was for, where the backend measured it
     (a simulated push); written to the JSON only where it is known."""
+    mask: int | None = None
+    """The mask the tree chose, with image-only perception only (written to the JSON only
+    then, so a ground-truth record is what it always was)."""
+
+    @property
+    def chosen(self) -> int | None:
+        """The id the tree chose the action on, in the ids of its masks: the mask with
+        image-only perception, else the object (what a later look's priority list and
+        masks are compared with)."""
+        return self.object if self.mask is None else self.mask
+
+    @property
+    def on(self) -> str:
+        """What the action was on, in words (:func:`object_words`)."""
+        return object_words(self.mask, self.object)
 
     def to_json(self) -> dict:
         out = {
             "primitive": self.primitive,
             "object": self.object,
+            **({} if self.mask is None else {"mask": self.mask}),
             "target": self.target,
             "quality": round(self.quality, 6),
             "v_t": round(self.v_t, 6),

@@ -59,16 +59,22 @@ from bt_search.study.workers import ONE_THREAD, one_thread_env
 from primitives.determinism import environment, pinned_environment
 
 BACKEND = "pybullet"
+ABLATION_DEFAULTS = {"masks": "learned", "sensor_noise": True}
+"""The image pipeline's ablation stages when none is given (``--masks``, ``--sensor-noise``):
+the learned models on noisy images, what every ``--perception image`` record ran."""
 
 
 def recorded_options(backend_options: dict | None) -> dict:
     """``backend_options`` as a result record keeps them: ``object_set`` left out for the
     convex set (:data:`UNSTAMPED_OBJECT_SET`), whose records name no set, as every record
-    from before records named one did, so that those resume and compare the same."""
+    from before records named one did, so that those resume and compare the same; an
+    ablation stage left out where it is the default (:data:`ABLATION_DEFAULTS`), so that
+    ``--masks learned --sensor-noise on`` records what ``--perception image`` alone does."""
     return {
         k: v
         for k, v in (backend_options or {}).items()
         if not (k == "object_set" and v == UNSTAMPED_OBJECT_SET)
+        and not (k in ABLATION_DEFAULTS and v == ABLATION_DEFAULTS[k])
     }
 
 
@@ -593,19 +599,28 @@ def _show(value: Any) -> str:
 
 
 def _options_text(options: dict) -> str:
-    """Backend options as the flags that give them: ``--perception image --split test``
-    (the object set aside: :func:`check_resume_objects` compares it)."""
+    """Backend options as the flags that give them: ``--perception image --split test``,
+    ``--sensor-noise off`` (the object set aside: :func:`check_resume_objects` compares it)."""
     options = {k: v for k, v in options.items() if k != "object_set"}
     if not options:
         return "the default backend options (ground-truth perception, all models)"
-    return " ".join(f"--{k} {_show(v)}" for k, v in sorted(options.items()))
+
+    def flag(k: str, v: Any) -> str:
+        shown = ("on" if v else "off") if isinstance(v, bool) else _show(v)
+        return f"--{k.replace('_', '-')} {shown}"
+
+    # --perception first, its stages after it, as a command line reads
+    order = sorted(options, key=lambda k: (k != "perception", k))
+    return " ".join(flag(k, options[k]) for k in order)
 
 
 def _effective(options: dict) -> dict:
-    """The options in effect: ``--split all`` is the same bench as no --split. The object
-    set is left out: two ways of naming one set (a folder by a relative and an absolute
-    path) are one set, which its stamp says (:func:`check_resume_objects`)."""
-    return {**BACKEND_DEFAULTS, **{k: v for k, v in options.items() if k != "object_set"}}
+    """The options in effect: ``--split all`` is the same bench as no --split, and
+    ``--masks learned`` or ``--sensor-noise on`` as neither. The object set is left out:
+    two ways of naming one set (a folder by a relative and an absolute path) are one set,
+    which its stamp says (:func:`check_resume_objects`)."""
+    given = {k: v for k, v in options.items() if k != "object_set"}
+    return {**BACKEND_DEFAULTS, **ABLATION_DEFAULTS, **given}
 
 
 def _set_text(stamp: dict) -> str:

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 import py_trees
 
+from bt_search.run.state import acted_ids
 from primitives.determinism import environment
 
 FORMAT = "bt_search-trace"
@@ -111,13 +112,25 @@ def _num(x: Any) -> Any:
     return x
 
 
-def action_json(action: Any) -> dict | None:
-    """A planned action as JSON: primitive, object, quality and its geometry (metres)."""
+def _id(i: Any) -> int | None:
+    return None if i is None else int(i)
+
+
+def action_json(action: Any, obs: Any = None, touched: int | None = None) -> dict | None:
+    """A planned action as JSON: primitive, object, quality and its geometry (metres).
+
+    ``object`` is the action's object id where the masks of look ``obs`` are the heap's
+    objects (ground truth). Otherwise (image-only perception, a robot) the action names a
+    mask: ``mask`` is its id and ``object`` the object it acted on, ``touched`` (from the
+    action's result), null while it is not known (:func:`~bt_search.run.state.acted_ids`).
+    """
     if action is None:
         return None
+    mask, acted = acted_ids(obs, int(action.object_id), touched)
     out: dict[str, Any] = {
         "primitive": action.primitive,
-        "object": int(action.object_id),
+        "object": _id(acted),
+        **({} if mask is None else {"mask": mask}),
         "quality": float(action.quality),
     }
     for key in ("center", "axis", "approach", "width", "point", "start", "end"):
@@ -126,12 +139,13 @@ def action_json(action: Any) -> dict | None:
     return out
 
 
-def result_json(result: Any) -> dict | None:
-    """An ``ActionResult`` as JSON (its action as :func:`action_json`)."""
+def result_json(result: Any, obs: Any = None) -> dict | None:
+    """An ``ActionResult`` as JSON (its action as :func:`action_json` in look ``obs``,
+    the object it touched named)."""
     if result is None:
         return None
     return {
-        "action": action_json(result.action),
+        "action": action_json(result.action, obs, getattr(result, "touched", None)),
         "outcome": result.outcome,
         "removed": [int(r) for r in result.removed],
         "lifted": None if result.lifted is None else int(result.lifted),
@@ -146,6 +160,7 @@ def blackboard_summary() -> dict:
     episode = _bb("episode")
     priority = _bb("priority")
     target = _bb("target_id")
+    obs = _bb("observation")
     out: dict[str, Any] = {
         "masks": None
         if masks is None
@@ -160,8 +175,8 @@ def blackboard_summary() -> dict:
         ],
         "target_id": None if target is None else int(target),
         "priority": None if priority is None else [int(p) for p in priority],
-        "action": action_json(_bb("action")),
-        "result": result_json(_bb("result")),
+        "action": action_json(_bb("action"), obs),
+        "result": result_json(_bb("result"), obs),
     }
     if episode is not None:
         out["episode"] = {
@@ -359,6 +374,8 @@ class TraceWriter:
         for k, v in timers.items():
             timing[k] = round(v - self._timers0.get(k, 0.0), 6)
         episode = _bb("episode")
+        obs = _bb("observation")
+        done = rec.result if rec.result is not None and rec.result.action is rec.action else None
         self._write(
             {
                 "kind": "tick",
@@ -366,13 +383,13 @@ class TraceWriter:
                 "status": status.value,
                 "nodes": {k: nodes[k] for k in self._order if k in nodes},
                 "blackboard": blackboard_summary(),
-                "observation": self._images(_bb("observation")),
-                "action": action_json(rec.action),
+                "observation": self._images(obs),
+                "action": action_json(rec.action, obs, getattr(done, "touched", None)),
                 "quality": None if rec.action is None else float(rec.action.quality),
                 "chooser": None
                 if rec.chooser is None
                 else {"id": self.ids.get(rec.chooser.id), "name": rec.chooser.name},
-                "outcome": result_json(rec.result),
+                "outcome": result_json(rec.result, obs),
                 "step": None if rec.result is None or episode is None else episode.n_actions,
                 "timing": timing,
             }
