@@ -4,6 +4,7 @@ bt-search data {segmentation,recognition,grasps} --count N --seed S --out DIR [-
                [--objects SET]
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR --out FILE
                 [--epochs E] [--device cpu|cuda] [--seed S]
+bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true]
 bt-search eval {segmenter,recognizer,gqcnn-pj,gqcnn-suction} [--count N] [--seed S]
                [--checkpoint FILE] [--objects SET] [--json]
 
@@ -60,12 +61,39 @@ def cmd_train(args: argparse.Namespace) -> int:
     from bt_search.learning import model_module
     from primitives.determinism import unpin_torch_for_training
 
+    if args.calibrate is not None:
+        return _calibrate(args)
+    missing = [f for f in ("data", "out") if getattr(args, f) is None]
+    if missing:
+        raise UsageError(
+            f"train {args.model}: --{' and --'.join(missing)} required (or --calibrate FILE)"
+        )
+
     unpin_torch_for_training()  # before torch loads: training runs this CPU's fast kernels
     metrics = model_module(args.model).train(
         args.model, Path(args.data), Path(args.out), args.epochs, args.device, args.seed
     )
     print(json.dumps(metrics))
     print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    """``train gqcnn-pj|gqcnn-suction --calibrate FILE``: refit the checkpoint's rollout
+    calibration in place, on the loop's masks (``--masks``), weights untouched."""
+    if args.model not in ("gqcnn-pj", "gqcnn-suction"):
+        raise UsageError(
+            f"train {args.model}: --calibrate is for the GQ-CNNs (gqcnn-pj, gqcnn-suction)"
+        )
+    if args.data is not None or args.out is not None:
+        raise UsageError("train --calibrate FILE refits FILE in place: give no --data or --out")
+    from bt_search.learning.grasps import recalibrate
+
+    path = Path(args.calibrate)
+    if not path.is_file():
+        raise UsageError(f"--calibrate {path}: no such checkpoint")
+    print(json.dumps(recalibrate(path, args.model, masks=args.masks)))
+    print(f"wrote {path}", file=sys.stderr)
     return 0
 
 
@@ -117,8 +145,21 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
 
     t = sub.add_parser("train", help="train a model on a data set")
     t.add_argument("model", choices=sorted(MODELS))
-    t.add_argument("--data", required=True, metavar="DIR")
-    t.add_argument("--out", required=True, metavar="FILE")
+    t.add_argument("--data", metavar="DIR", help="the data set (required unless --calibrate)")
+    t.add_argument("--out", metavar="FILE", help="the checkpoint to write")
+    t.add_argument(
+        "--calibrate",
+        metavar="FILE",
+        help="GQ-CNNs: refit FILE's rollout calibration in place (no training) on training-"
+        "split heaps, the plans made on --masks",
+    )
+    t.add_argument(
+        "--masks",
+        choices=("learned", "true"),
+        default="learned",
+        help="what the calibration's plans are made on: the learned segmenter's masks, as "
+        "in the loop (the default), or the simulator's visible masks",
+    )
     t.add_argument("--epochs", type=int_arg("--epochs", minimum=1), metavar="E")
     t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     t.add_argument("--seed", type=seed_arg, default=0, metavar="S")

@@ -29,6 +29,9 @@ cross entropy, with the crop's symmetries as augmentation, validated on 10% of t
 then its probability is calibrated against real rollouts on fresh training-split heaps
 (Platt scaling, :func:`calibrate`), so that a plan's quality is a success probability
 (the class weights train for an even prior, and the mesh labels are not the rollouts).
+The calibration's plans are made as the loop makes them: on the learned segmenter's masks
+of the noisy image, success = an object lifted out (``bt-search train KIND --calibrate
+FILE`` refits a checkpoint's in place).
 The classification metrics are of the network's own probability.
 
 **Evaluation**: fresh test-split heaps labelled the same way (balanced accuracy and
@@ -39,7 +42,9 @@ depth and the object's modal mask) each plan a grasp that the pybullet backend e
 from the same reset heap; success = that object lifted out. ``reliability.image`` bins
 the image planner's chosen grasps; ``reliability.image_candidates`` adds, per object, one
 scored candidate of each lower quality bin (what the CEM saw but did not choose), so the
-whole range of the network's score meets real rollouts.
+whole range of the network's score meets real rollouts. ``reliability.image_loop`` (and
+``image_loop_candidates``) is the same on the learned segmenter's masks, as the image
+pipeline plans in the loop (success = an object lifted out): the table to trust.
 """
 
 from __future__ import annotations
@@ -85,6 +90,13 @@ ROLLOUT_OBJECTS = 4
 BINS = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0000001)
 CALIBRATION_COUNT = 120  # training-split heaps whose rollouts calibrate a trained network
 CALIBRATION_SEED = 5000
+CALIBRATION_MASKS = "learned"
+"""The masks a calibration's plans are made on: the learned segmenter's, as the loop makes
+them. Calibrated on the simulator's true masks, the scores promised lifts that the loop's
+plans did not make (issue 21: suction planned at 0.5-0.75 lifted 16% of the time in
+episodes)."""
+MASK_SOURCES = ("learned", "true")
+ROLLOUT_MIN_AREA = 200  # visible pixels of an object (or segment) that rollouts plan on
 TRAIN_THREADS = 1  # on the shared 2-core machine one thread trained 2.6x faster than two
 TRAIN = {"epochs": 8, "batch": 256, "lr": 2e-3, "weight_decay": 1e-4, "width": 16, "hidden": 128}
 
@@ -511,27 +523,50 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
 # --------------------------------------------------------------------------------------
 
 
-def rollout(b, action) -> bool:
+def rollout(b, action, of_object: bool = True) -> bool:
     """Execute ``action`` from the backend's heap as it was reset; whether its object was
-    lifted out."""
+    lifted out (``of_object``: ``action.object_id`` is a true object id), or whether any
+    object was (``of_object=False``: a plan on a learned segment, whose id is a mask's; the
+    backend finds the object the tool meets, as in an image-mode episode)."""
     b.reset(b.heap)
     b.start(action)
     r = b.poll()
-    return r is not None and r.lifted is not None and r.lifted == action.object_id
+    if r is None or r.lifted is None:
+        return False
+    return r.lifted == action.object_id if of_object else True
 
 
-def candidate_rollouts(b, policy, chosen, seed) -> list[tuple[float, bool]]:
+def candidate_rollouts(b, policy, chosen, seed, of_object: bool = True) -> list[tuple[float, bool]]:
     """Rollouts of a plan's chosen grasp and of one scored candidate from each lower
-    quality bin (drawn with ``seed``): ``[(quality, success), ...]``, the chosen first."""
-    rows = [(float(chosen.quality), rollout(b, chosen))]
+    quality bin (drawn with ``seed``): ``[(quality, success), ...]``, the chosen first
+    (``of_object``: see :func:`rollout`)."""
+    rows = [(float(chosen.quality), rollout(b, chosen, of_object))]
     rng = np.random.default_rng(seed)
     q = policy.last[2]
     for lo, hi in zip(BINS[:-2], BINS[1:-1], strict=True):
         pool = np.flatnonzero((q >= lo) & (q < hi))
         if len(pool):
             g = policy.grasp_of(int(rng.choice(pool)))
-            rows.append((float(g.quality), rollout(b, g)))
+            rows.append((float(g.quality), rollout(b, g, of_object)))
     return rows
+
+
+def plan_masks(obs, masks: str) -> list[tuple[int, np.ndarray]]:
+    """The masks a scene's rollouts plan on, ``(id, mask)``, the ``ROLLOUT_OBJECTS`` most
+    visible of at least ``ROLLOUT_MIN_AREA`` pixels: the learned segmenter's on the noisy
+    image (``"learned"``, what the loop plans on; ids are mask ids) or the simulator's
+    visible masks (``"true"``; ids are object ids)."""
+    if masks == "true":
+        found = [(o.id, o.modal) for o in obs.ground_truth.objects]
+    elif masks == "learned":
+        from bt_search.run.perception import Perception
+
+        found = [(m.id, m.mask) for m in Perception().segment(obs, "learned", 1)]
+    else:
+        raise ValueError(f"unknown masks {masks!r} (known: {', '.join(MASK_SOURCES)})")
+    found = [(i, m) for i, m in found if int(m.sum()) >= ROLLOUT_MIN_AREA]
+    found.sort(key=lambda x: -int(x[1].sum()))
+    return found[:ROLLOUT_OBJECTS]
 
 
 def fit_calibration(rows: list[tuple[float, bool]], l2: float = 1.0) -> tuple[float, float]:
@@ -564,26 +599,29 @@ def fit_calibration(rows: list[tuple[float, bool]], l2: float = 1.0) -> tuple[fl
 
 
 def calibrate(
-    policy, count: int = CALIBRATION_COUNT, seed: int = CALIBRATION_SEED, objects=None
+    policy,
+    count: int = CALIBRATION_COUNT,
+    seed: int = CALIBRATION_SEED,
+    objects=None,
+    masks: str = CALIBRATION_MASKS,
 ) -> dict:
     """Fit ``policy``'s calibration to rollouts on ``count`` training-split heaps (never the
     test split) of the object set ``objects`` (the set its data were drawn from; default
     :data:`~bt_search.learning.data.MODELS_OBJECT_SET`): the chosen grasp and one lower-bin
-    candidate of each plan on the 4 most visible objects. Sets ``policy.calibration``;
-    returns it with the rollout count."""
+    candidate of each plan on the 4 most visible masks (:func:`plan_masks`: the learned
+    segmenter's by default, and success = an object lifted out, as in the loop). Sets
+    ``policy.calibration``; returns it with the rollout count."""
     policy.calibration = None
     rows: list[tuple[float, bool]] = []
     for i, b, obs in ds.scenes(count, seed, "train", objects=objects):
-        visible = sorted(
-            (o for o in obs.ground_truth.objects if int(o.modal.sum()) >= 200),
-            key=lambda o: -int(o.modal.sum()),
-        )[:ROLLOUT_OBJECTS]
-        for o in visible:
+        for oid, mask in plan_masks(obs, masks):
             g, _ = policy.plan(
-                obs.depth, obs.K, obs.T_world_camera, o.modal, o.id, obs.bin.floor_z, seed=i
+                obs.depth, obs.K, obs.T_world_camera, mask, oid, obs.bin.floor_z, seed=i
             )
             if g is not None:
-                rows.extend(candidate_rollouts(b, policy, g, [seed, i, o.id, 0xCA2]))
+                rows.extend(
+                    candidate_rollouts(b, policy, g, [seed, i, oid, 0xCA2], masks == "true")
+                )
     a, bias = fit_calibration(rows) if len(rows) >= 20 else (1.0, 0.0)
     if a > 0:
         policy.calibration = (a, bias)
@@ -598,14 +636,16 @@ def calibrate(
             "seed": seed,
             "split": "train",
             "objects": objects or ds.MODELS_OBJECT_SET,
+            "masks": masks,
         },
         "calibration_table": reliability(rows),
     }
 
 
-def recalibrate(path: Path, kind: str) -> dict:
+def recalibrate(path: Path, kind: str, masks: str = CALIBRATION_MASKS) -> dict:
     """Refit the rollout calibration of checkpoint ``path`` in place (what :func:`train`
-    does after fitting), keeping its weights and the rest of its meta."""
+    does after fitting; ``bt-search train KIND --calibrate FILE``), on plans made on
+    ``masks`` (:func:`plan_masks`), keeping its weights and the rest of its meta."""
     import torch
 
     from primitives.learned.checkpoint import load, save
@@ -614,7 +654,7 @@ def recalibrate(path: Path, kind: str) -> dict:
     blob = load(path, kind)
     policy = gq.load_gqcnn(path, kind)
     t0 = time.perf_counter()
-    cal = calibrate(policy, objects=ds.trained_on(blob["meta"]))
+    cal = calibrate(policy, objects=ds.trained_on(blob["meta"]), masks=masks)
     cal["calibration_seconds"] = round(time.perf_counter() - t0, 1)
     save(path, kind, blob["config"], blob["state_dict"], {**blob["meta"], **cal})
     return cal
@@ -659,8 +699,14 @@ def evaluate(
     labeller = Labeller()
     parts: dict[str, list[np.ndarray]] = {}
     times: list[float] = []
-    rows: dict[str, list[tuple[float, bool]]] = {"mesh": [], "image": [], "image_candidates": []}
-    rollout_outcomes = {"mesh": [0, 0], "image": [0, 0]}
+    rows: dict[str, list[tuple[float, bool]]] = {
+        "mesh": [],
+        "image": [],
+        "image_candidates": [],
+        "image_loop": [],
+        "image_loop_candidates": [],
+    }
+    rollout_outcomes = {"mesh": [0, 0], "image": [0, 0], "image_loop": [0, 0]}
     for i, b, obs in ds.scenes(count, seed, "test", objects=objects):
         exact = b.observe_with_truth(noisy=False)
         samples = scene_samples(b, obs, i, seed, labeller, negative_keep=1.0, exact=exact)
@@ -694,6 +740,18 @@ def evaluate(
                 rows["image_candidates"].extend(tried)
                 rollout_outcomes["image"][0] += 1
                 rollout_outcomes["image"][1] += int(tried[0][1])
+            b.reset(b.heap)
+        if i < ROLLOUT_SCENES:  # as the loop plans: on the learned segmenter's masks
+            for mid, mask in plan_masks(obs, "learned"):
+                g, _ = policy.plan(
+                    obs.depth, obs.K, obs.T_world_camera, mask, mid, obs.bin.floor_z, seed=i
+                )
+                if g is not None:
+                    tried = candidate_rollouts(b, policy, g, [seed, i, mid, 0xCA3], False)
+                    rows["image_loop"].append(tried[0])
+                    rows["image_loop_candidates"].extend(tried)
+                    rollout_outcomes["image_loop"][0] += 1
+                    rollout_outcomes["image_loop"][1] += int(tried[0][1])
             b.reset(b.heap)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     y = arrays.get(f"{prefix}_label", np.zeros(0))

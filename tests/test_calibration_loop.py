@@ -1,0 +1,79 @@
+"""The GQ-CNNs' calibration meets the loop: its plans are made on the learned segmenter's
+masks of the noisy image, and a rollout succeeds when an object leaves the bin (issue 21)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bt_search.cli import main
+from bt_search.learning import data as ds
+from bt_search.learning import grasps
+from primitives.learned import gqcnn as gq
+from primitives.learned.checkpoint import default_path
+
+
+@pytest.fixture(scope="module")
+def scene():
+    it = ds.scenes(1, 7, "train", sizes=(8, 8), objects="convex")
+    i, b, obs = next(it)
+    yield b, obs
+    it.close()
+
+
+def test_plan_masks_are_the_segmenters_or_the_simulators(scene):
+    b, obs = scene
+    learned = grasps.plan_masks(obs, "learned")
+    true = grasps.plan_masks(obs, "true")
+    assert 1 <= len(learned) <= grasps.ROLLOUT_OBJECTS and len(true) == grasps.ROLLOUT_OBJECTS
+    areas = [int(m.sum()) for _, m in learned]
+    assert areas == sorted(areas, reverse=True) and areas[-1] >= grasps.ROLLOUT_MIN_AREA
+    # true masks are the simulator's visible masks, by object id
+    modal = {o.id: o.modal for o in obs.ground_truth.objects}
+    assert all(np.array_equal(m, modal[i]) for i, m in true)
+    # learned ones are the segmenter's segments of the image, by mask id
+    from bt_search.run.perception import Perception
+
+    segs = {m.id: m.mask for m in Perception().segment(obs, "learned", 1)}
+    assert all(np.array_equal(m, segs[i]) for i, m in learned)
+    with pytest.raises(ValueError, match="unknown masks 'modal'"):
+        grasps.plan_masks(obs, "modal")
+
+
+def test_a_learned_mask_rollout_counts_any_object_lifted(scene):
+    b, obs = scene
+    policy = gq.load_gqcnn(default_path("gqcnn-suction"), "gqcnn-suction")
+    mid, mask = grasps.plan_masks(obs, "learned")[0]
+    g, why = policy.plan(obs.depth, obs.K, obs.T_world_camera, mask, mid, obs.bin.floor_z)
+    assert g is not None, why
+    b.reset(b.heap)
+    b.start(g)
+    r = b.poll()
+    b.reset(b.heap)
+    lifted = r is not None and r.lifted is not None
+    assert grasps.rollout(b, g, of_object=False) is lifted
+    # read as a true id, the mask id names whatever object has that id
+    assert grasps.rollout(b, g, of_object=True) is (lifted and r.lifted == mid)
+
+
+def test_calibrate_records_the_masks_it_planned_on(monkeypatch):
+    seen = []
+    real = grasps.plan_masks
+    monkeypatch.setattr(grasps, "plan_masks", lambda obs, m: seen.append(m) or real(obs, m))
+    policy = gq.load_gqcnn(default_path("gqcnn-suction"), "gqcnn-suction")
+    out = grasps.calibrate(policy, count=1, seed=3, objects="convex")
+    assert seen == ["learned"] and out["calibration_heaps"]["masks"] == "learned"
+    assert out["calibration_rollouts"] > 0
+
+
+def test_train_calibrate_usage_errors(tmp_path, capsys):
+    assert main(["train", "gqcnn-pj"]) == 2
+    assert "--data and --out required (or --calibrate FILE)" in capsys.readouterr().err
+    assert main(["train", "segmenter", "--calibrate", str(tmp_path / "x.pt")]) == 2
+    assert "--calibrate is for the GQ-CNNs" in capsys.readouterr().err
+    assert main(["train", "gqcnn-pj", "--calibrate", str(tmp_path / "x.pt")]) == 2
+    assert f"--calibrate {tmp_path / 'x.pt'}: no such checkpoint" in capsys.readouterr().err
+    p = tmp_path / "x.pt"
+    p.write_bytes(b"")
+    assert main(["train", "gqcnn-pj", "--calibrate", str(p), "--out", str(p)]) == 2
+    assert "give no --data or --out" in capsys.readouterr().err
