@@ -316,3 +316,206 @@ def test_page_files_ship_and_are_what_the_page_runs(page):
     assert script == ["\n" + js]  # the one code script: replay.js after the skeleton's newline
     leftovers = r"@[A-Z]+@|\{[A-Za-z_]\w*\}|%\(\w+\)[sd]|\{\{|\}\}"  # @X@, {x}, %(x)s, {{ }}
     assert not re.search(leftovers, script[0]) and not re.search(leftovers, filled["CSS"])
+
+
+# -- image-only perception: the depth view, the tree's masks, the planner's candidates ------
+IMAGE_RUN = ["--heap-size", "5", "--seed", "3", "--objects", "convex", "--perception", "image"]
+IMAGE_RUN += ["--split", "test"]  # test_mask_ids.py's episode: two grasps, on mask 3 each
+
+
+@pytest.fixture(scope="module")
+def image_page(tmp_path_factory) -> tuple[Path, Path]:
+    """(trace folder, replay page) of a real ``bt-search run --perception image``."""
+    tmp = tmp_path_factory.mktemp("image")
+    trace, html = tmp / "t", tmp / "episode.html"
+    assert main(["run", str(TREE), *IMAGE_RUN, "--trace", str(trace)]) == 0
+    assert main(["replay", str(trace), "-o", str(html)]) == 0
+    return trace, html
+
+
+class _Drawn(HTMLParser):
+    """What the page drew over the bin (each overlay element: tag, attributes, text),
+    the bin picture's ``src``, the body's attributes and the candidates table's cells."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.found: list[tuple[str, dict, str]] = []
+        self.body: dict = {}
+        self.src = ""
+        self.cells: list[str] = []
+        self._inside = self._table = self._cell = False
+
+    def handle_starttag(self, tag: str, attrs: list) -> None:
+        a = dict(attrs)
+        if tag == "body":
+            self.body = a
+        elif a.get("id") == "binimg":
+            self.src = a.get("src") or ""
+        elif a.get("id") == "overlay":
+            self._inside = True
+        elif a.get("id") == "candidates":
+            self._table = True
+        elif self._inside:
+            self.found.append((tag, a, ""))
+        elif self._table and tag == "td":
+            self._cell = True
+            self.cells.append("")
+
+    def handle_data(self, data: str) -> None:
+        if self._inside and self.found:
+            tag, a, text = self.found[-1]
+            self.found[-1] = (tag, a, text + data)
+        elif self._cell:
+            self.cells[-1] += data
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag == "svg":
+            self._inside = False
+        elif tag == "table":
+            self._table = False
+        elif tag == "td":
+            self._cell = False
+
+    def of(self, cls: str) -> list[tuple[str, dict, str]]:
+        return [f for f in self.found if f[1].get("class") == cls]
+
+
+def _drawn(tmp: Path, url: str) -> _Drawn:
+    d = _Drawn()
+    d.feed(_chromium(tmp, url, "--dump-dom"))
+    return d
+
+
+def _picture(src: str):
+    import base64
+
+    import cv2
+    import numpy as np
+
+    assert src.startswith("data:image/png;base64,")
+    raw = np.frombuffer(base64.b64decode(src.split(",", 1)[1]), np.uint8)
+    return cv2.cvtColor(cv2.imdecode(raw, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def test_an_image_page_shows_the_depth_the_masks_and_the_candidates(image_page, tmp_path):
+    """``#tick=1&view=depth`` on an image-only trace: the bin shows the depth the tree saw
+    (not blank: many greys), each of the look's masks tinted and outlined in its id's
+    colour and labelled ``mask N`` with the trace's mask ids, and the image planner's
+    scored candidates as marks with their qualities, the trace's, each plan's best first;
+    the blackboard lists them. The colour view draws the same ids and candidates."""
+    import numpy as np
+
+    from bt_search.watch.pictures import mask_colour
+    from bt_search.watch.replay import SCALE, page_data
+
+    trace_dir, html = image_page
+    t = load_trace(trace_dir)
+    data = page_data(t)
+    look = data["looks"]["1"]
+    labels = t.image(1, "labels")
+    ids = sorted(int(i) for i in np.unique(labels) if i != 255)
+    assert ids == sorted(m["id"] for m in t.ticks[0]["blackboard"]["masks"] if m["area"])
+    plans = t.candidates(1)
+    assert plans and look["ids"] == "mask"
+    want = sorted(
+        (p["mask"], p["policy"], rank, f"{g['quality']:.2f}")
+        for p in plans
+        for rank, g in enumerate(p["grasps"])
+    )
+    base = html.resolve().as_uri()
+    for view in ("depth", "colour"):
+        dom = _drawn(tmp_path / view, f"{base}#tick=1" + ("&view=depth" if view == "depth" else ""))
+        assert dom.body.get("data-view") == view and dom.body.get("data-tick") == "1"
+        # the tree's masks, named by their ids in the trace
+        named = dom.of("mask-id")
+        assert sorted(int(a["data-mask"]) for _, a, _ in named) == ids
+        assert all(text == f"mask {a['data-mask']}" for _, a, text in named)
+        # the candidates: a mark and its quality each, those of the trace
+        marks, texts = dom.of("candidate"), dom.of("candidate-q")
+        key = lambda a: (int(a["data-mask"]), a["data-policy"], int(a["data-rank"]))  # noqa: E731
+        assert sorted((*key(a), text) for _, a, text in texts) == want
+        assert sorted(key(a) for _, a, _ in marks) == [w[:3] for w in want]
+        for tag, a, _ in marks:
+            grasp = data["ticks"][0]["candidates"]
+            m = next(p for p in grasp if (p["mask"], p["policy"]) == key(a)[:2])
+            m = m["grasps"][key(a)[2]]["marks"]
+            if tag == "circle":
+                x, y = ((m["point"][0] + 0.5) * SCALE, (m["point"][1] + 0.5) * SCALE)
+                assert (float(a["cx"]), float(a["cy"])) == pytest.approx((x, y))
+            else:
+                assert tag == "line" and m["kind"] == "parallel_jaw"
+        assert dom.cells and dom.cells[0] == str(plans[0]["mask"])
+        picture = _picture(dom.src)
+        assert picture.shape == (look["height"] * SCALE, look["width"] * SCALE, 3)
+        if view == "colour":
+            assert dom.src == look["image"]
+            continue
+        assert dom.src != look["image"]
+        colours = {tuple(int(c) for c in px) for px in picture.reshape(-1, 3)}
+        assert len({c for c in colours if c[0] == c[1] == c[2]}) > 50  # the depth's greys
+        for mid in ids:  # each mask outlined in its id's colour (RGB of pictures' BGR)
+            assert tuple(mask_colour(mid)[::-1]) in colours, mid
+        inside = np.repeat(np.repeat(labels == ids[0], SCALE, 0), SCALE, 1)
+        assert len({tuple(px) for px in picture[inside]}) > 5  # tinted depth, not a flat fill
+
+
+def test_an_image_page_names_masks_where_it_names_ids(image_page, tmp_path):
+    """The mouse over a mask says ``mask N``; an image-mode action is "on mask M (object
+    O)"; and without a camera model (a version 1 copy) the cross marks the mask the
+    action names (``look.centres`` is keyed by mask ids), not the object's id."""
+    import shutil
+
+    from bt_search.watch.replay import SCALE, page_data, write_replay
+    from bt_search.watch.trace import TRACE_FILE
+
+    trace_dir, html = image_page
+    t = load_trace(trace_dir)
+    first = next(r for r in t.ticks if r["action"] is not None)
+    a = first["action"]
+    assert a["mask"] != a["object"]  # the two ids differ here, so the test can tell
+    centre = page_data(t)["looks"][str(first["observation"]["index"])]["centres"][str(a["mask"])]
+    x, y = (centre[0] + 0.5) * SCALE, (centre[1] + 0.5) * SCALE
+    move = (
+        'window.addEventListener("load", function () {'
+        'const img = document.getElementById("binimg"), r = img.getBoundingClientRect();'
+        "img.dispatchEvent(new MouseEvent('mousemove', {"
+        f"clientX: r.left + {x}, clientY: r.top + {y}"
+        "}));"
+        'document.body.setAttribute("data-hover", img.title);'
+        'document.body.setAttribute("data-caption", document.getElementById("caption")'
+        ".textContent);});"
+    )
+    copy = tmp_path / "hover.html"
+    copy.write_text(html.read_text().replace("</body>", f"<script>{move}</script></body>"))
+    dom = _drawn(tmp_path / "p1", f"{copy.as_uri()}#tick={first['tick']}")
+    assert dom.body["data-hover"].startswith(f"mask {a['mask']}")
+    assert f"on mask {a['mask']} (object {a['object']})" in dom.body["data-caption"]
+
+    old = tmp_path / "v1"
+    shutil.copytree(trace_dir, old)
+    lines = [json.loads(x) for x in (old / TRACE_FILE).read_text().splitlines()]
+    lines[0]["version"] = 1
+    for rec in lines[1:]:
+        (rec.get("observation") or {}).pop("camera", None)
+    (old / TRACE_FILE).write_text("".join(json.dumps(x) + "\n" for x in lines))
+    v1 = write_replay(old, tmp_path / "v1.html")
+    dom = _drawn(tmp_path / "p2", f"{v1.as_uri()}#tick={first['tick']}")
+    cross = [f for f in dom.found if f[0] == "circle" and not f[1].get("class")]
+    assert len(cross) == 1 and not dom.of("candidate")  # no camera: no candidates drawn
+    assert (float(cross[0][1]["cx"]), float(cross[0][1]["cy"])) == pytest.approx((x, y))
+
+
+def test_the_live_view_serves_the_image_pipeline(image_page):
+    """The live view's ``/trace.json`` (``LiveTrace.since``) carries what the replay page
+    has: each tick's candidates and each look's depth."""
+    from bt_search.watch.live import LiveTrace
+    from bt_search.watch.replay import page_data
+
+    trace_dir, _ = image_page
+    data = page_data(load_trace(trace_dir))
+    live = LiveTrace(trace_dir).since(0)
+    assert live["ticks"] == data["ticks"] and live["looks"] == data["looks"]
+    assert any(t["candidates"] for t in live["ticks"])
+    assert all(
+        look["depth"].startswith("data:image/png;base64,") for look in live["looks"].values()
+    )

@@ -217,3 +217,174 @@ def test_trace_carries_the_camera(heap_file, traced, backend, tmp_path):
         else:
             with pytest.raises(ValueError, match="trace version 3, expected 1 or 2"):
                 load_trace(old)
+
+
+# -- image-only perception: the depth the tree saw, its masks, the planner's candidates -----
+IMAGE_HEAP = ["--heap-size", "5", "--seed", "3", "--objects", "convex"]  # test_mask_ids.py's
+IMAGE = ["--perception", "image", "--split", "test"]
+OLD_TICK_KEYS = {"kind", "tick", "status", "nodes", "blackboard", "observation", "action"}
+OLD_TICK_KEYS |= {"quality", "chooser", "outcome", "step", "timing"}
+OLD_LOOK_KEYS = {"index", "new", "camera", "colour", "depth", "labels", "target_id"}
+
+
+@pytest.fixture(scope="module")
+def image_traced(tmp_path_factory) -> tuple[Path, Path, dict]:
+    """``bt-search run --perception image`` on a small convex heap with a trace and
+    pictures: (trace folder, --out folder, result JSON)."""
+    import contextlib
+    import io
+
+    tmp = tmp_path_factory.mktemp("image")
+    buf = io.StringIO()
+    argv = ["run", str(TREE), *IMAGE_HEAP, *IMAGE, "--json", "--out", str(tmp / "out")]
+    with contextlib.redirect_stdout(buf):
+        assert main([*argv, "--trace", str(tmp / "t")]) == 0
+    return tmp / "t", tmp / "out", json.loads(buf.getvalue())
+
+
+def _close(grasp: dict, action: dict) -> bool:
+    keys = [k for k in grasp if k != "quality"]
+    return abs(grasp["quality"] - action["quality"]) <= 1e-6 and all(
+        np.allclose(grasp[k], action[k], atol=1e-6) for k in keys
+    )
+
+
+def test_image_looks_carry_the_depth_the_tree_saw_and_the_candidates(image_traced):
+    """Each look of an image-only trace has the depth image the tree saw (the noisy one:
+    the backend's own look, to the millimetre) beside the colour and the tree's masks; the
+    ticks that planned carry the top scored candidates of each plan, best first, and the
+    best of the chosen plan is the action the tree took."""
+    from backends.pybullet.backend import PybulletBackend
+    from bt_search.run.state import masks_are_objects
+
+    trace_dir, _, result = image_traced
+    t = load_trace(trace_dir)
+    with PybulletBackend(perception="image", split="test", object_set="convex") as sim:
+        sim.reset(sim.generate_heap(5, 3), seed=3)
+        seen = sim.observe()
+    assert not masks_are_objects(seen)
+    want = np.nan_to_num(np.asarray(seen.depth, float) * 1000.0, nan=0.0, posinf=0.0)
+    want = np.clip(want, 0, 65535)
+    assert np.array_equal(t.image(1, "depth"), want.astype(np.uint16).astype(np.float32) / 1000)
+    planned = 0
+    for rec in t.ticks:
+        obs = rec["observation"]
+        if obs is not None and obs["new"]:
+            assert (
+                obs["labels_from"] == "segmentation" and t.image(rec["tick"], "depth") is not None
+            )
+        masks = {m["id"] for m in rec["blackboard"]["masks"] or ()}
+        for plan in rec.get("candidates", ()):
+            planned += 1
+            assert plan["mask"] in masks and plan["policy"] in ("suction", "parallel_jaw")
+            q = [g["quality"] for g in plan["grasps"]]
+            assert 1 <= len(q) <= 5 and q == sorted(q, reverse=True)
+            assert all(0.0 <= x <= 1.0 for x in q)
+            geometry = {"suction": {"point", "approach"}}.get(
+                plan["policy"], {"center", "axis", "approach", "width"}
+            )
+            assert all(set(g) == {"quality", *geometry} for g in plan["grasps"])
+        a = rec["action"]
+        if a is not None and a["primitive"] != "push":
+            plans = {(p["mask"], p["policy"]): p for p in t.candidates(rec["tick"])}
+            assert _close(plans[(a["mask"], a["primitive"])]["grasps"][0], a), rec["tick"]
+    assert planned >= len(result["steps"]) >= 1
+
+
+def test_candidates_are_the_image_planners_and_change_no_plan(grasp_cache):
+    """``GraspPlanner.candidates``: per (mask, policy) the k best scored grasps of the
+    plan, best first, the first the grasp it chose; asking for them changes no plan (a
+    second planner that never asks plans the same grasps, bit for bit, in the same order),
+    and a mesh plan, a plan that found nothing and another look have none."""
+    from backends.pybullet.backend import PybulletBackend
+    from bt_search.run.planning import GRASP_POLICIES, GraspPlanner
+    from primitives.types import ObjectMask
+
+    with PybulletBackend(object_set="convex") as sim:
+        sim.reset(sim.generate_heap(5, 3), seed=3)
+        obs = sim.observe()
+    masks = tuple(ObjectMask.from_mask(o.id, o.modal) for o in obs.ground_truth.objects)
+    asking, plain = GraspPlanner(cache_dir=grasp_cache), GraspPlanner(cache_dir=grasp_cache)
+    for p in (asking, plain):
+        p.observe_masks(obs, masks)
+    chosen, seen = {}, []
+    for m in masks:
+        for policy in GRASP_POLICIES:
+            a, _ = asking.grasp(obs, m.id, policy, planner="image")
+            cands = asking.candidates(obs)  # asked between plans: must change nothing
+            b, _ = plain.grasp(obs, m.id, policy, planner="image")
+            assert a == b
+            if a is None:
+                assert (m.id, policy) not in cands
+                continue
+            chosen[(m.id, policy)] = a
+            top = cands[(m.id, policy)]
+            assert top[0] == a and 1 <= len(top) <= 5
+            assert [g.quality for g in top] == sorted((g.quality for g in top), reverse=True)
+            assert all(g.object_id == m.id for g in top)
+            seen.append(len(top))
+    assert chosen and max(seen) == 5
+    assert list(asking.candidates(obs)) == list(chosen)  # in the order planned
+    assert [len(v) for v in asking.candidates(obs, k=2).values()] == [min(2, n) for n in seen]
+    assert asking.candidates(dataclasses.replace(obs)) == {}  # another look
+    mesh = GraspPlanner(cache_dir=grasp_cache)
+    mesh.best_grasp(obs, masks[0].id, planner="mesh")
+    assert mesh.candidates(obs) == {}
+
+
+def test_a_ground_truth_trace_keeps_what_it_had(traced):
+    """A ground-truth trace is what it was before candidates: the same keys in every tick
+    and look, no candidates (the mesh planner scores none), the same image files."""
+    trace_dir, _ = traced
+    t = load_trace(trace_dir)
+    assert t.header["version"] == 2
+    assert t.header["images"] == {
+        "colour": "RGB PNG",
+        "depth": "16-bit PNG, millimetres (0: no reading)",
+        "labels": f"8-bit PNG, object id per visible pixel, {NO_LABEL}: none",
+        "target_amodal": "8-bit PNG, 255 inside the target's whole silhouette",
+    }
+    for rec in t.ticks:
+        assert set(rec) == OLD_TICK_KEYS
+        if rec["observation"] is not None:
+            assert set(rec["observation"]) <= OLD_LOOK_KEYS | {"target_amodal"}
+        assert t.candidates(rec["tick"]) == []
+    names = {p.name.split("_", 2)[2] for p in (trace_dir / "images").iterdir()}
+    assert names == {"colour.png", "depth.png", "labels.png", "target_amodal.png"}
+
+
+def test_run_out_with_image_perception_draws_the_depth_with_the_masks(image_traced):
+    """``run --out DIR --perception image`` writes ``before_depth.png`` and
+    ``steps/step_NN_depth.png``: the depth the tree saw with each of the look's masks
+    outlined in its id's colour (``pictures.mask_colour``); a ground-truth run writes none
+    (its pictures are what they were)."""
+    import cv2
+
+    from bt_search.watch.pictures import mask_colour
+
+    trace_dir, out, result = image_traced
+    t = load_trace(trace_dir)
+    looks = {}  # the look of each step: the tick whose action it executed
+    for rec in t.ticks:
+        if rec["outcome"] is not None:
+            looks[rec["step"]] = rec["tick"]
+    pictures = {0: out / "before_depth.png"}
+    pictures |= {i: out / "steps" / f"step_{i:02d}_depth.png" for i in range(1, len(looks) + 1)}
+    assert len(result["steps"]) == len(looks) >= 1
+    for i, path in pictures.items():
+        img = cv2.imread(str(path))
+        assert img is not None and img.shape[:2] == (2 * 240, 2 * 320), path
+        labels = t.image(looks.get(i, 1), "labels")
+        ids = sorted(int(x) for x in np.unique(labels) if x != NO_LABEL)
+        assert len(ids) >= 2
+        colours = {tuple(int(c) for c in px) for px in img.reshape(-1, 3)}
+        for mid in ids:
+            assert mask_colour(mid) in colours, (path.name, mid)
+        assert len({c for c in colours if c[0] == c[1] == c[2]}) > 50  # the depth's greys
+    assert len({mask_colour(i) for i in range(12)}) == 12
+
+
+def test_a_ground_truth_run_out_has_no_depth_pictures(tmp_path, convex_backend):
+    assert main(["run", str(TREE), *IMAGE_HEAP, "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "before.png").is_file()
+    assert not list(tmp_path.rglob("*_depth.png"))

@@ -78,7 +78,7 @@ def run_one(
     from bt_search.run.planning import GraspPlanner
     from bt_search.run.supervisor import ScriptedSupervisor, TerminalSupervisor
     from bt_search.watch.live import LiveServer, TextWatch
-    from bt_search.watch.pictures import contact_sheet, draw_observation, write_png
+    from bt_search.watch.pictures import contact_sheet, draw_depth, draw_observation, write_png
     from bt_search.watch.trace import TickRecorder, TraceWriter
 
     tree = load_tree(file, parse_overrides(overrides))
@@ -138,8 +138,12 @@ def run_one(
             obs = py_trees.blackboard.Blackboard.get("/observation")
             if "obs" not in first:
                 first["obs"], first["seen"] = obs, _tree_view()
+            if out is not None and first["obs"] is obs:  # its candidates, as they are planned
+                first["candidates"] = planner.candidates(obs)
             if out is not None and len(episode.steps) > len(frames):
-                frames.append((obs, episode.steps[-1], chosen["by"], _tree_view()))
+                frames.append(
+                    (obs, episode.steps[-1], chosen["by"], _tree_view(), planner.candidates(obs))
+                )
             if capture_tree:
                 text = ascii_tree(bt.root, show_status=True)
                 if status == py_trees.common.Status.SUCCESS and texts["previous"]:
@@ -177,8 +181,18 @@ def run_one(
                     **_seen(before, first.get("seen")),
                 ),
             )
+            if before.ground_truth is None:  # image-only: the depth the tree saw, its masks
+                write_png(
+                    out / "before_depth.png",
+                    draw_depth(
+                        before,
+                        candidates=first.get("candidates"),
+                        caption="before: the depth the tree saw, its masks, grasp candidates",
+                        **_seen(before, first.get("seen")),
+                    ),
+                )
             images = []
-            for i, (obs, step, by, seen) in enumerate(frames, 1):
+            for i, (obs, step, by, seen, cands) in enumerate(frames, 1):
                 on = step.object if step.mask is None else step.on  # ground truth: "on 3"
                 cap = (
                     f"{i}: {step.primitive} on {on} q={step.quality:.2f}"
@@ -188,6 +202,11 @@ def run_one(
                 img = draw_observation(obs, action=step.action, caption=cap, **_seen(obs, seen))
                 write_png(out / "steps" / f"step_{i:02d}.png", img)
                 images.append(img)
+                if obs.ground_truth is None:
+                    depth = draw_depth(
+                        obs, action=step.action, candidates=cands, caption=cap, **_seen(obs, seen)
+                    )
+                    write_png(out / "steps" / f"step_{i:02d}_depth.png", depth)
             verdict = "SUCCESS" if result.success else f"FAILURE ({result.failure_mode})"
             write_png(out / "after.png", draw_observation(after, caption=f"after: {verdict}"))
             if images:
@@ -310,7 +329,10 @@ def _print_result(result, out: Path | None, robot: bool = False) -> None:
     parts = [f"{k} {t[k]:.2f}" for k in shown] + [f"tree {t['tree']:.3f}"]
     print(f"time {t['total']:.2f} s ({', '.join(parts)})")
     if out is not None:
-        print(f"pictures: {out}/before.png, {out}/after.png, {out}/episode.png, {out}/steps/")
+        depth = f", {out}/before_depth.png" if (out / "before_depth.png").exists() else ""
+        print(
+            f"pictures: {out}/before.png{depth}, {out}/after.png, {out}/episode.png, {out}/steps/"
+        )
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -32,6 +32,7 @@ from primitives.types import Action, ObjectMask, Observation, Push
 
 GRASP_POLICIES = ("suction", "parallel_jaw")
 PLANNERS = ("auto", "mesh", "image")
+CANDIDATES_K = 5  # how many of an image plan's scored candidates :meth:`candidates` gives
 
 
 def resolve_planner(planner: str, obs: Observation) -> str:
@@ -88,6 +89,8 @@ class GraspPlanner:
         self._grasps: dict[tuple[int, str, str], tuple[Action | None, str]] = {}
         self._masks: dict[int, ObjectMask] = {}
         self._depth_image = None  # the image planner's prepared depth (per observation)
+        # (mask id, policy) -> (policy object, its ``last``: the plan's scored candidates)
+        self._scored: dict[tuple[int, str], tuple[object, tuple]] = {}
 
     # -- per-observation memo -------------------------------------------------------
     def _for(self, obs: Observation) -> None:
@@ -98,6 +101,7 @@ class GraspPlanner:
             self._grasps = {}
             self._masks = {}
             self._depth_image = None
+            self._scored = {}
 
     def observe_masks(self, obs: Observation, masks: tuple[ObjectMask, ...]) -> None:
         """The segmentation of ``obs``: the image planner plans on these masks by id."""
@@ -224,7 +228,24 @@ class GraspPlanner:
             exclude=np.asarray(exclude) if exclude else None,
         )
         self.timers["planning"] += time.perf_counter() - t0
+        if result[0] is not None:  # a plan that chose a grasp set net.last (a failed one did not)
+            self._scored[(int(object_id), policy)] = (net, net.last)
         return result
+
+    def candidates(
+        self, obs: Observation, k: int = CANDIDATES_K
+    ) -> dict[tuple[int, str], list[Action]]:
+        """The ``k`` best scored candidates of each image plan made on ``obs``, keyed by
+        (mask id, policy), best first (the first is the grasp the plan chose), each an
+        Action with its quality, as the GQ-CNN policy scored it
+        (:meth:`~primitives.learned.gqcnn.GQCNNPolicy.top`); the latest plan of a key
+        where one was planned again (other excluded points). Empty for mesh plans, for a
+        plan that found no grasp, and for any observation but the one planned last. Only
+        reads what the plans kept: no plan's choice, no random draw changes (a trace and
+        the pictures show it)."""
+        if obs is not self._obs:
+            return {}
+        return {key: net.top(k, last) for key, (net, last) in self._scored.items()}
 
     def best_grasp(
         self,

@@ -14,8 +14,16 @@ selected tick, a timeline slider (arrow keys, Home/End), the bin picture of that
 :func:`bt_search.watch.pictures.draw_observation`; the planned action drawn over it as the
 pictures draw it, projected through the look's camera model (:func:`action_marks`; a
 version 1 trace has none: its object is marked); the object id under the mouse as a
-tooltip), the blackboard summary and a small plot of v_t and reward over the episode.
-``#tick=N`` in the URL selects tick N.
+tooltip), the look's depth image as a second view of the bin (the depth the tree saw,
+as 8 bits over its range, :func:`~bt_search.watch.pictures.depth_8bit`, which the script
+tints and outlines with the label image in the colours of
+:func:`~bt_search.watch.pictures.mask_colour`, as ``draw_depth`` does), the image
+planner's top grasp candidates with their qualities where the trace has them
+(:func:`candidate_marks`), the blackboard summary and a small plot of v_t and reward over
+the episode. ``#tick=N`` in the URL selects tick N, ``&view=depth`` the depth view.
+
+With image-only perception (the look's labels are the tree's segmentation) the ids are
+mask ids: the page names them ``mask N`` and draws them over either view itself.
 
 Every tree node element carries ``data-node-id`` and ``data-status`` (the status at the
 selected tick), so a test can read the statuses from the DOM.
@@ -39,7 +47,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 
-from bt_search.watch.pictures import action_pixels, draw_observation
+from bt_search.watch.pictures import MASK_BGR, action_pixels, depth_8bit, draw_observation
 from bt_search.watch.trace import NO_LABEL, Trace, load_trace
 
 SCALE = 2  # the picture is the camera image upscaled this much
@@ -62,7 +70,12 @@ def _png_uri(img: np.ndarray) -> str:
 
 
 def _look(trace: Trace, tick: int, obs: dict) -> dict:
-    """One look's picture (a data URI) and its label image (base64 raw bytes, row-major)."""
+    """One look's picture (a data URI), its depth as an 8-bit PNG data URI with its range
+    in metres (:func:`~bt_search.watch.pictures.depth_8bit`; the script draws the depth
+    view from it and the labels), its label image (base64 raw bytes, row-major), its
+    target and what its ids are: ``"mask"`` (the tree's segmentation, image-only
+    perception: the page labels them) or ``"object"`` (ground truth, labelled in the
+    picture)."""
     rgb = trace.image(tick, "colour")
     labels = trace.image(tick, "labels")
     amodal = trace.image(tick, "target_amodal")
@@ -77,11 +90,20 @@ def _look(trace: Trace, tick: int, obs: dict) -> dict:
             whole = amodal > 0 if oid == target_id and amodal is not None else modal
             objects.append(SimpleNamespace(id=oid, modal=modal, amodal=whole))
     gt = SimpleNamespace(target_id=target_id, objects=objects) if labels is not None else None
+    named = "mask" if obs.get("labels_from") == "segmentation" else "object"
     picture = draw_observation(
-        SimpleNamespace(rgb=rgb, ground_truth=gt), target_id=target_id, scale=SCALE
+        SimpleNamespace(rgb=rgb, ground_truth=gt),
+        target_id=target_id,
+        scale=SCALE,
+        labels=named == "object",
     )
     h, w = rgb.shape[:2]
-    look = {"image": _png_uri(picture), "width": w, "height": h, "labels": None}
+    look = {"image": _png_uri(picture), "width": w, "height": h, "labels": None, "ids": named}
+    look["target_id"] = target_id
+    depth = trace.image(tick, "depth")
+    if depth is not None:  # 8 bits over the look's depth range; the page tints it by mask
+        depth8, span = depth_8bit(depth)
+        look["depth"], look["depth_range"] = _png_uri(depth8), span
     if labels is not None:
         look["labels"] = base64.b64encode(labels.astype(np.uint8).tobytes()).decode("ascii")
         centres = {}
@@ -104,7 +126,35 @@ def tick_entry(trace: Trace, rec: dict, looks: dict[str, dict]) -> dict:
             looks[look] = _look(trace, rec["tick"], obs)
     keys = ("tick", "status", "nodes", "blackboard", "action", "quality")
     keys += ("chooser", "outcome", "step", "timing")
-    return {k: rec.get(k) for k in keys} | {"look": look, "marks": action_marks(rec)}
+    marks = {"look": look, "marks": action_marks(rec), "candidates": candidate_marks(rec)}
+    return {k: rec.get(k) for k in keys} | marks
+
+
+def candidate_marks(rec: dict) -> list[dict] | None:
+    """The grasp candidates the image planner scored in this tick (the record's
+    ``candidates``) projected into its look: per plan ``{"mask", "policy", "grasps":
+    [{"quality", "marks"}]}``, ``marks`` as :func:`action_marks` gives an action's; None
+    where there are none (a ground-truth trace) or no camera model. The page shows, at a
+    tick, each plan's latest candidates on that tick's look so far."""
+    camera = (rec.get("observation") or {}).get("camera")
+    plans = rec.get("candidates")
+    if camera is None or not plans:
+        return None
+    K, T = np.asarray(camera["K"]), np.asarray(camera["T_world_camera"])
+    return [
+        {
+            "mask": plan["mask"],
+            "policy": plan["policy"],
+            "grasps": [
+                {
+                    "quality": g["quality"],
+                    "marks": action_pixels(K, T, {**g, "primitive": plan["policy"]}),
+                }
+                for g in plan["grasps"]
+            ],
+        }
+        for plan in plans
+    ]
 
 
 def action_marks(rec: dict) -> dict | None:
@@ -140,6 +190,7 @@ def page_data(trace: Trace) -> dict:
         "looks": looks,
         **result_part(trace.result),
         "scale": SCALE,
+        "palette": [list(c[::-1]) for c in MASK_BGR],  # RGB: the depth view's mask colours
     }
 
 

@@ -9,7 +9,9 @@ calls the backend, so an episode's result is the same with and without a trace.
 
 The format (``docs/traces.md``): ``DIR/trace.jsonl``, a header line (format, version,
 the tree as a node list, seed, heap, environment), one ``tick`` line per tick and an
-``end`` line with the episode's result; images in ``DIR/images/``.
+``end`` line with the episode's result; images in ``DIR/images/``. With the image
+planner (``--perception image``, a robot) a tick also carries ``candidates``: the top
+scored grasps of each plan it made (:func:`candidates_json`); a ground-truth trace has none.
 """
 
 from __future__ import annotations
@@ -136,6 +138,29 @@ def action_json(action: Any, obs: Any = None, touched: int | None = None) -> dic
     for key in ("center", "axis", "approach", "width", "point", "start", "end"):
         if hasattr(action, key):
             out[key] = _num(getattr(action, key))
+    return out
+
+
+def _round(x: Any, digits: int = 6) -> Any:
+    return np.round(np.asarray(x, float), digits).tolist()
+
+
+def candidates_json(candidates: dict) -> list[dict]:
+    """The image planner's scored candidates of one look (``{(mask id, policy): [Action,
+    ...]}``, :meth:`bt_search.run.planning.GraspPlanner.candidates`) as JSON, in the order
+    they were planned: ``{"mask": M, "policy": P, "grasps": [{"quality": q, <geometry>},
+    ...]}`` per plan, best first, the geometry as :func:`action_json` gives it (world
+    frame, metres), rounded to 1e-6."""
+    out = []
+    for (mask, policy), grasps in candidates.items():
+        rows = []
+        for g in grasps:
+            row: dict[str, Any] = {"quality": round(float(g.quality), 6)}
+            for key in ("center", "axis", "approach", "width", "point"):
+                if hasattr(g, key):
+                    row[key] = _round(getattr(g, key))
+            rows.append(row)
+        out.append({"mask": int(mask), "policy": str(policy), "grasps": rows})
     return out
 
 
@@ -272,6 +297,7 @@ class TraceWriter:
         self._obs: Any = None
         self._obs_files: dict | None = None
         self._n_obs = 0
+        self._planned: tuple[Any, dict] = (None, {})  # (look, its candidates written so far)
         self._ticks = 0
         self._t_start = time.perf_counter()
         self._timers0: dict[str, float] = {}
@@ -359,8 +385,27 @@ class TraceWriter:
         self._obs, self._obs_files = obs, files
         return {**files, "new": True}
 
+    def _candidates(self, obs: Any) -> list[dict]:
+        """The plans of look ``obs`` whose candidates are new since the last tick (a plan
+        made in this tick; one planned again with other candidates)."""
+        get = getattr(self.planner, "candidates", None)
+        if obs is None or get is None:
+            return []
+        look, written = self._planned
+        if look is not obs:
+            written = {}
+            self._planned = (obs, written)
+        new = []
+        for plan in candidates_json(get(obs)):
+            key = (plan["mask"], plan["policy"])
+            if written.get(key) != plan["grasps"]:
+                written[key] = plan["grasps"]
+                new.append(plan)
+        return new
+
     def on_tick(self, bt: py_trees.trees.BehaviourTree, status: py_trees.common.Status) -> None:
-        """``run_episode``'s ``on_tick``: one ``tick`` record."""
+        """``run_episode``'s ``on_tick``: one ``tick`` record (``candidates`` only where
+        the image planner scored some in this tick)."""
         now = time.perf_counter()
         self._ticks += 1
         rec = self.recorder
@@ -376,6 +421,7 @@ class TraceWriter:
         episode = _bb("episode")
         obs = _bb("observation")
         done = rec.result if rec.result is not None and rec.result.action is rec.action else None
+        candidates = self._candidates(obs)
         self._write(
             {
                 "kind": "tick",
@@ -384,6 +430,7 @@ class TraceWriter:
                 "nodes": {k: nodes[k] for k in self._order if k in nodes},
                 "blackboard": blackboard_summary(),
                 "observation": self._images(obs),
+                **({"candidates": candidates} if candidates else {}),
                 "action": action_json(rec.action, obs, getattr(done, "touched", None)),
                 "quality": None if rec.action is None else float(rec.action.quality),
                 "chooser": None
@@ -427,6 +474,19 @@ class Trace:
         if cam is None:
             return None
         return np.asarray(cam["K"], float), np.asarray(cam["T_world_camera"], float)
+
+    def candidates(self, tick: int) -> list[dict]:
+        """The grasp candidates scored on tick ``tick``'s look (1-based) up to that tick:
+        each plan's latest ``{"mask", "policy", "grasps"}`` (:func:`candidates_json`), in
+        the order first planned; empty for a ground-truth trace (mesh plans score none)
+        or a look not planned on yet."""
+        index = (self.ticks[tick - 1].get("observation") or {}).get("index")
+        plans: dict[tuple[int, str], dict] = {}
+        for rec in self.ticks[:tick]:
+            if index is not None and (rec.get("observation") or {}).get("index") == index:
+                for plan in rec.get("candidates") or ():
+                    plans[(plan["mask"], plan["policy"])] = plan
+        return list(plans.values())
 
     def image(self, tick: int, which: str) -> np.ndarray | None:
         """Image ``which`` (colour RGB, depth in metres, labels, target_amodal) of tick

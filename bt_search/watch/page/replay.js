@@ -14,6 +14,8 @@
   let selected = null, question = null, region = null, regionLook = null;
   let dragFrom = null, dragged = false;
   const regionBox = document.getElementById("regionbox");
+  // the bin's view: the colour picture or the depth the tree saw (#...&view=depth)
+  let view = /[#&]view=depth/.test(location.hash) ? "depth" : "colour";
 
   function el(tag, attrs, text) {
     const e = document.createElement(tag);
@@ -29,6 +31,15 @@
       return k + ": " + fmt(v[k]); }).join(", ");
     return String(v);
   }
+
+  // what an action is on, as the trace names it: "object 5", or with image-only
+  // perception "mask 2 (object 5)" / "mask 2" (a mask id is never called an object)
+  function onWhat(a) {
+    if (a.mask === undefined || a.mask === null) return "object " + a.object;
+    return "mask " + a.mask + (a.object !== null && a.object !== undefined ?
+      " (object " + a.object + ")" : "");
+  }
+  function chosenId(a) { return a.mask !== undefined && a.mask !== null ? a.mask : a.object; }
 
   // -- the tree: one .node per tree node, children nested inside it --
   function buildNode(n) {
@@ -92,7 +103,9 @@
     const id = labelAt(ev);
     if (id < 0) { img.title = ""; return; }
     const tgt = t.blackboard && t.blackboard.target_id;
-    img.title = id === 255 ? "no object" : "object " + id + (id === tgt ? " (target)" : "");
+    const word = D.looks[t.look].ids === "mask" ? "mask " : "object ";
+    img.title = id === 255 ? (word === "mask " ? "no mask" : "no object") :
+      word + id + (id === tgt ? " (target)" : "");
   });
   const SVG = "http://www.w3.org/2000/svg";
   function svg(tag, attrs, text) {
@@ -130,13 +143,117 @@
         "class": "push-head"}));
     }
   }
+  // the depth view: the look's 8-bit depth (255 nearest, 0 no reading) drawn grey as
+  // pictures.depth_picture does, each mask tinted and outlined in its id's colour
+  // (D.palette, pictures.MASK_BGR), the target ringed in amber; made once per look
+  const depthViews = {};
+  function renderDepth(key, im) {
+    const look = D.looks[key], w = look.width, h = look.height, lab = labelsOf(key);
+    const c = document.createElement("canvas");
+    c.width = w; c.height = h;
+    const ctx = c.getContext("2d");
+    ctx.drawImage(im, 0, 0);
+    const px = ctx.getImageData(0, 0, w, h), d = px.data;
+    const tgt = look.target_id;
+    for (let i = 0; i < w * h; i++) {
+      const v = d[4 * i];
+      let rgb = v ? 40 + Math.floor(215 * (v - 1) / 254) : 0;
+      rgb = [rgb, rgb, rgb];
+      const id = lab ? lab[i] : 255;
+      const u = i % w, inside = function (j, ok) { return ok && lab[j] === id; };
+      const edge = id !== 255 && !(inside(i - 1, u > 0) && inside(i + 1, u < w - 1) &&
+        inside(i - w, i >= w) && inside(i + w, i < w * (h - 1)));
+      if (id !== 255) {
+        const col = D.palette[id % D.palette.length];
+        rgb = edge ? col : rgb.map(function (g, k) { return Math.floor(0.55 * g + 0.45 * col[k]); });
+      } else if (lab && tgt !== null && tgt !== undefined &&
+                 ((u > 0 && lab[i - 1] === tgt) || (u < w - 1 && lab[i + 1] === tgt) ||
+                  (i >= w && lab[i - w] === tgt) || (i < w * (h - 1) && lab[i + w] === tgt))) {
+        rgb = [255, 215, 0];  // just outside the target: amber
+      }
+      d[4 * i] = rgb[0]; d[4 * i + 1] = rgb[1]; d[4 * i + 2] = rgb[2]; d[4 * i + 3] = 255;
+    }
+    ctx.putImageData(px, 0, 0);
+    const big = document.createElement("canvas");
+    big.width = w * D.scale; big.height = h * D.scale;
+    const bctx = big.getContext("2d");
+    bctx.imageSmoothingEnabled = false;
+    bctx.drawImage(c, 0, 0, big.width, big.height);
+    return big.toDataURL("image/png");
+  }
+  function depthView(key) {  // the depth view's data URI, or null while it is being made
+    if (typeof depthViews[key] === "string") return depthViews[key];
+    if (!depthViews[key]) {
+      const im = new Image();
+      depthViews[key] = im;
+      im.onload = function () {
+        depthViews[key] = renderDepth(key, im);
+        const t = D.ticks[current - 1];
+        if (view === "depth" && t && t.look === key) show(current);
+      };
+      im.src = D.looks[key].depth;
+    }
+    return null;
+  }
+  const CYAN = "#00d7ff";
+  function lookCandidates(t) {  // each plan's latest candidates on t's look up to tick t
+    const plans = {}, order = [];
+    for (let i = 0; i < t.tick; i++) {
+      const r = D.ticks[i];
+      if (!r || r.look !== t.look || !r.candidates) continue;
+      r.candidates.forEach(function (p) {
+        const key = p.mask + "|" + p.policy;
+        if (!(key in plans)) order.push(key);
+        plans[key] = p;
+      });
+    }
+    return order.map(function (k) { return plans[k]; });
+  }
+  function drawCandidates(plans) {  // small cyan marks, the quality beside each
+    plans.forEach(function (p) {
+      p.grasps.forEach(function (g, rank) {
+        const m = g.marks;
+        if (!m) return;
+        const data = {"data-mask": p.mask, "data-policy": p.policy, "data-rank": rank,
+          "data-quality": g.quality};
+        let x, y;
+        if (m.kind === "parallel_jaw") {
+          const a = at(m.jaws[0]), b = at(m.jaws[1]);
+          overlay.appendChild(svg("line", Object.assign({x1: a[0], y1: a[1], x2: b[0],
+            y2: b[1], stroke: CYAN, "stroke-width": 1.5, "class": "candidate"}, data)));
+          x = (a[0] + b[0]) / 2; y = (a[1] + b[1]) / 2;
+        } else {
+          const c = at(m.point);
+          x = c[0]; y = c[1];
+          overlay.appendChild(svg("circle", Object.assign({cx: x, cy: y, r: 3, fill: "none",
+            stroke: CYAN, "stroke-width": 1.5, "class": "candidate"}, data)));
+        }
+        overlay.appendChild(svg("text", Object.assign({x: x + 4, y: y - 3, fill: CYAN,
+          stroke: "#000", "stroke-width": 2, "paint-order": "stroke", "font-size": 9,
+          "class": "candidate-q"}, data), g.quality.toFixed(2)));
+      });
+    });
+  }
+  function drawMaskIds(look, tgt) {  // "mask N" (image-only perception) or "N" at each mask
+    Object.keys(look.centres || {}).forEach(function (k) {
+      const c = look.centres[k], id = parseInt(k, 10);
+      overlay.appendChild(svg("text", {x: (c[0] + 0.5) * D.scale, y: (c[1] + 0.5) * D.scale,
+        "text-anchor": "middle", "dominant-baseline": "middle", fill: id === tgt ?
+        "#ffd700" : "#fff", stroke: "#000", "stroke-width": 3, "paint-order": "stroke",
+        "font-size": 11, "font-weight": "bold", "class": "mask-id", "data-mask": id},
+        (look.ids === "mask" ? "mask " : "") + id));
+    });
+  }
   function drawBin(t) {
     while (overlay.firstChild) overlay.removeChild(overlay.firstChild);
     const cap = document.getElementById("caption");
     if (!t.look) { img.removeAttribute("src"); img.alt = "no look yet"; cap.textContent =
       "No observation yet at this tick."; return; }
     const look = D.looks[t.look];
-    img.src = look.image;
+    const depth = view === "depth" && look.depth ? depthView(t.look) : null;
+    img.src = depth || look.image;
+    document.body.setAttribute("data-view", depth ? "depth" : view === "depth" && look.depth ?
+      "depth-pending" : "colour");
     const w = look.width * D.scale, h = look.height * D.scale;
     document.getElementById("binpane").style.width = w + "px";
     overlay.setAttribute("width", w); overlay.setAttribute("height", h);
@@ -148,18 +265,32 @@
       selected = null;
       document.getElementById("selected").textContent = "nothing selected";
     }
+    const masks = look.ids === "mask";
+    const tgt = t.blackboard ? t.blackboard.target_id : null;
     let text = "Look " + t.look + ", taken at tick " + taken +
       (taken < t.tick ? " (the latest look: what happened since is not in it)" : "") +
-      ". Masks outlined with their ids; the target (amber) thick, its whole silhouette dotted.";
+      (depth ? ": the depth the tree saw (near light, far dark; black: no reading)" : "") +
+      (masks ? ". The tree's masks (image-only perception: mask ids, not object ids) " +
+        "outlined" : ". Masks outlined") + (depth ? " and tinted by id" : "") +
+      " with their ids; the target (amber) thick" +
+      (masks ? "." : ", its whole silhouette dotted.");
+    if (masks || depth) drawMaskIds(look, tgt);  // the depth view has no ids of its own
+    const plans = lookCandidates(t);
+    if (plans.length && document.getElementById("showcand").checked) {
+      drawCandidates(plans);
+      text += " In cyan: the image planner's best scored grasp candidates of each mask " +
+        "and policy planned on this look, with their qualities.";
+    }
     const a = t.action || (t.outcome && t.outcome.action);
     if (a && t.marks) {
       drawMarks(t.marks);
       text += " In red: the " + (t.action ? "planned " : "executed ") + a.primitive + " " +
         {parallel_jaw: "(the jaws and their fingers)", suction: "(the cup)",
-         push: "(its path)"}[t.marks.kind] + " on object " + a.object + " (quality " +
+         push: "(its path)"}[t.marks.kind] + " on " + onWhat(a) + " (quality " +
         fmt(a.quality) + ")" + (t.chooser ? ", chosen by " + t.chooser.name : "") + ".";
-    } else if (a) {  // a version 1 trace: no camera model, mark the object
-      const c = look.centres && look.centres[String(a.object)];
+    } else if (a) {  // a version 1 trace: no camera model, mark what it was chosen on
+      // (image-mode looks are keyed by mask ids: the mask, where the action names one)
+      const c = look.centres && look.centres[String(chosenId(a))];
       if (c) {
         const x = (c[0] + 0.5) * D.scale, y = (c[1] + 0.5) * D.scale;
         overlay.appendChild(svg("circle", {cx: x, cy: y, r: 14, fill: "none",
@@ -170,10 +301,10 @@
           stroke: "#ff3c3c", "stroke-width": 2}));
         overlay.appendChild(svg("text", {x: x + 18, y: y - 16, fill: "#fff",
           stroke: "#000", "stroke-width": 3, "paint-order": "stroke",
-          "font-size": 14, "font-weight": "bold"}, a.primitive + " " + a.object));
+          "font-size": 14, "font-weight": "bold"}, a.primitive + " " + chosenId(a)));
       }
       text += " Red cross: the " + (t.action ? "planned " : "executed ") + a.primitive +
-        " on object " + a.object + " (quality " + fmt(a.quality) + ")" +
+        " on " + onWhat(a) + " (quality " + fmt(a.quality) + ")" +
         (t.chooser ? ", chosen by " + t.chooser.name : "") + ".";
     }
     if (t.outcome) text += " Outcome: " + t.outcome.outcome + " (" + t.outcome.message + ").";
@@ -205,7 +336,7 @@
     const ep = bb.episode || {};
     const rows = [["tick status", t.status], ["target_id", bb.target_id],
       ["priority", bb.priority], ["action (blackboard)", bb.action],
-      ["planned action", t.action ? t.action.primitive + " on " + t.action.object +
+      ["planned action", t.action ? t.action.primitive + " on " + onWhat(t.action) +
         " q=" + fmt(t.quality) : ""],
       ["chosen by", t.chooser ? t.chooser.name + " (" + t.chooser.id + ")" : ""],
       ["outcome", t.outcome ? t.outcome.outcome + ": " + t.outcome.message : ""]];
@@ -221,11 +352,21 @@
     const masks = bb.masks || [];
     if (masks.length) {
       box.appendChild(el("h2", null, "Masks"));
-      const acted = t.action ? t.action.object : null;
+      const acted = t.action ? chosenId(t.action) : null;
       box.appendChild(table(["id", "area", "centroid", "score"],
         masks.map(function (m) { return [m.id, m.area, m.centroid, m.score]; }),
         function (i) { return masks[i].id === bb.target_id ? "target" :
           (masks[i].id === acted ? "acted" : ""); }));
+    }
+    const plans = t.look ? lookCandidates(t) : [];
+    if (plans.length) {
+      box.appendChild(el("h2", null, "Grasp candidates"));
+      box.appendChild(el("div", {"class": "legend"}, "The image planner's best scored " +
+        "candidates on this look, per mask and policy, best first (the first is its plan)."));
+      box.appendChild(table(["mask", "policy", "qualities"], plans.map(function (p) {
+        return [p.mask, p.policy, p.grasps.map(function (g) {
+          return g.quality.toFixed(2); }).join(" ")];
+      }))).id = "candidates";
     }
     if (t.timing) {
       box.appendChild(el("h2", null, "Timing (s)"));
@@ -297,7 +438,8 @@
     drawBin(t);
     drawBlackboard(t);
     drawPlot(t);
-    const want = "#tick=" + k + (TOKEN && !TOKEN_QUERY ? "&token=" + TOKEN : "");
+    const want = "#tick=" + k + (view === "depth" ? "&view=depth" : "") +
+      (TOKEN && !TOKEN_QUERY ? "&token=" + TOKEN : "");
     if (location.hash !== want) {
       try { history.replaceState(null, "", want); } catch (e) { /* some file:// pages */ }
     }
@@ -318,7 +460,21 @@
     else if (ev.key === "Home") { show(1); ev.preventDefault(); }
     else if (ev.key === "End") { show(N); ev.preventDefault(); }
   });
-  window.addEventListener("hashchange", function () { show(fromHash()); });
+  window.addEventListener("hashchange", function () {
+    view = /[#&]view=depth/.test(location.hash) ? "depth" : "colour";
+    document.getElementById("view-" + view).checked = true;
+    show(fromHash());
+  });
+  ["colour", "depth"].forEach(function (v) {
+    const radio = document.getElementById("view-" + v);
+    radio.checked = v === view;
+    radio.addEventListener("change", function () {
+      if (radio.checked) { view = v; show(current); }
+    });
+  });
+  document.getElementById("showcand").addEventListener("change", function () {
+    show(current);
+  });
 
   function summary() {
     const r = D.result;

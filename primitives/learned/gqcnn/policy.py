@@ -158,10 +158,11 @@ class GQCNNPolicy:
         self.last = (img, cand, q, int(object_id))
         return self.grasp_of(int(np.argmax(q))), ""
 
-    def grasp_of(self, k: int) -> ParallelJawGrasp | SuctionGrasp:
-        """Candidate ``k`` of the last plan as a world grasp with its quality (the plan
-        returns the best; evaluations execute others too)."""
-        img, cand, q, object_id = self.last
+    def grasp_of(self, k: int, last: tuple | None = None) -> ParallelJawGrasp | SuctionGrasp:
+        """Candidate ``k`` of the last plan (or of ``last``, a plan's :attr:`last` kept
+        by the caller) as a world grasp with its quality (the plan returns the best;
+        evaluations execute others too)."""
+        img, cand, q, object_id = self.last if last is None else last
         if isinstance(cand, SuctionCandidates):
             return SuctionGrasp(
                 object_id=object_id,
@@ -183,6 +184,18 @@ class GQCNNPolicy:
             width=float(best.opening[0]),
             quality=float(q[k]),
         )
+
+    def top(self, k: int, last: tuple | None = None) -> list[ParallelJawGrasp | SuctionGrasp]:
+        """The ``k`` best scored candidates of the last plan (or of ``last``) as world
+        grasps with their qualities, best first (ties in candidate order, so the first is
+        the grasp the plan returned); candidates that collide or lie near a failed grasp
+        (quality -1) are left out. Only reads: no draw, no score changes."""
+        last = self.last if last is None else last
+        if last is None or k <= 0:
+            return []
+        q = last[2]
+        order = np.argsort(-q, kind="stable")[:k]
+        return [self.grasp_of(int(i), last) for i in order if q[i] >= 0]
 
     # -- suction ----------------------------------------------------------------------
     def _score_suction(self, img, c: SuctionCandidates, ex, exr) -> np.ndarray:
