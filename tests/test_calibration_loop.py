@@ -77,3 +77,36 @@ def test_train_calibrate_usage_errors(tmp_path, capsys):
     p.write_bytes(b"")
     assert main(["train", "gqcnn-pj", "--calibrate", str(p), "--out", str(p)]) == 2
     assert "give no --data or --out" in capsys.readouterr().err
+
+
+def test_learned_sampling_masks_are_segments_labelled_by_their_majority_object(scene):
+    b, obs = scene
+    from bt_search.run.perception import Perception
+
+    pairs = grasps.sampling_masks(obs, "learned")
+    segs = [m.mask for m in Perception().segment(obs, "learned", grasps.MIN_AREA)]
+    assert pairs and all(any(np.array_equal(m, s) for s in segs) for _, m in pairs)
+    for o, m in pairs:
+        share = np.count_nonzero(m & o.modal) / np.count_nonzero(m)
+        others = [np.count_nonzero(m & p.modal) for p in obs.ground_truth.objects if p.id != o.id]
+        assert share >= grasps.MAJORITY and all(x <= np.count_nonzero(m & o.modal) for x in others)
+    true = grasps.sampling_masks(obs, "true")
+    assert all(m is o.modal for o, m in true)
+
+
+def test_grasps_data_on_learned_masks_differs_and_is_labelled(tmp_path):
+    out = {}
+    for masks in ("true", "learned"):
+        arrays = grasps.generate(1, 11, "train", objects="convex", masks=masks)
+        out[masks] = arrays
+        assert len(arrays["suction_label"]) > 0
+        assert set(np.unique(arrays["suction_label"])) <= {0, 1}
+    # the same scene, candidates drawn in other masks: other crops
+    assert not np.array_equal(out["true"]["suction_crops"], out["learned"]["suction_crops"])
+
+
+def test_data_masks_is_for_grasps_only(tmp_path, capsys):
+    argv = ["data", "segmentation", "--count", "1", "--out", str(tmp_path / "d")]
+    assert main([*argv, "--masks", "learned"]) == 2
+    assert "--masks is for grasps data" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

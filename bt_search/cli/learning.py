@@ -1,7 +1,7 @@
 """``bt-search data``, ``train`` and ``eval``: the learned models' data, training, evaluation.
 
 bt-search data {segmentation,recognition,grasps} --count N --seed S --out DIR [--split SPLIT]
-               [--objects SET]
+               [--objects SET] [--masks true|learned (grasps)]
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR --out FILE
                 [--epochs E] [--device cpu|cuda] [--seed S]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true]
@@ -44,14 +44,19 @@ def cmd_data(args: argparse.Namespace) -> int:
     from bt_search.learning.data import MODELS_OBJECT_SET
 
     out = Path(args.out)
+    if args.masks is not None and args.kind != "grasps":
+        raise UsageError(
+            f"data {args.kind}: --masks is for grasps data (where candidates are sampled)"
+        )
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"--out {out}: not empty (data sets are written into a new folder)")
     # the object set, opened (and checked: a bad one is one line) before any scene is drawn
     backend = make_backend("pybullet", **with_objects({}, args.objects or MODELS_OBJECT_SET))
     objects = backend.object_set
     backend.close()
+    extra = {} if args.masks is None else {"masks": args.masks}
     summary = dataset_module(args.kind).make_data(
-        out, args.count, args.seed, args.split, objects=objects
+        out, args.count, args.seed, args.split, objects=objects, **extra
     )
     print(json.dumps(summary))
     return 0
@@ -135,6 +140,13 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--seed", type=seed_arg, default=0, metavar="S")
     d.add_argument("--out", required=True, metavar="DIR")
     d.add_argument("--split", choices=("train", "test", "all"), default="train")
+    d.add_argument(
+        "--masks",
+        choices=("true", "learned"),
+        default=None,
+        help="grasps: sample candidates in the simulator's visible masks (true, the default) "
+        "or in the learned segmenter's, as the loop does (learned)",
+    )
     add_objects_option(
         d,
         "the object set scenes are drawn from: convex (the default here: the set the "

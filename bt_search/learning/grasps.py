@@ -221,10 +221,12 @@ def scene_samples(
     per_object=PER_OBJECT,
     negative_keep: float = PJ_NEGATIVE_KEEP,
     exact=None,
+    masks: str = "true",
 ) -> dict[str, list[np.ndarray]]:
     """Labelled crops of one scene: ``{name: [array per object]}`` for both kinds (jaw
     negatives thinned to ``negative_keep``). ``exact``: the noise-free observation of
-    the same state (rendered if not given)."""
+    the same state (rendered if not given). ``masks``: where the candidates are sampled,
+    as :func:`sampling_masks` says."""
     exact = exact if exact is not None else b.observe_with_truth(noisy=False)
     hm = labeller.planner.heightmap(exact)
     img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
@@ -238,11 +240,9 @@ def scene_samples(
         out.setdefault(f"{prefix}_scene", []).append(np.full(len(q), index, np.int32))
         out.setdefault(f"{prefix}_object", []).append(np.full(len(q), oid, np.int32))
 
-    for o in obs.ground_truth.objects:
-        if int(o.modal.sum()) < MIN_AREA:
-            continue
+    for o, mask in sampling_masks(obs, masks):
         rng = np.random.default_rng([int(seed), int(index), int(o.id), 0x64A5])
-        geom = gq.MaskGeometry(o.modal)
+        geom = gq.MaskGeometry(mask)
         n_s, n_p = per_object["pj"]
         jaws = gq.sample_jaw_candidates(img, geom, n_s, rng)
         jaws = gq.JawCandidates.concat([jaws, _perturbed(img, geom, jaws, n_p, rng)])
@@ -259,6 +259,32 @@ def scene_samples(
             q = labeller.suction_quality(cups, o, hm, seed=int(rng.integers(2**31)))
             crops, scal = gq.suction_inputs(img, cups)
             add("suction", crops, scal, q, o.id)
+    return out
+
+
+MAJORITY = 0.5
+"""A learned segment is sampled on when one object covers at least this share of it."""
+
+
+def sampling_masks(obs, masks: str) -> list[tuple[object, np.ndarray]]:
+    """``(object, mask)`` pairs of a scene to sample grasp candidates in, each labelled
+    against ``object``'s mesh: every visible object of at least ``MIN_AREA`` pixels in its
+    own visible mask (``"true"``), or every learned segment of at least ``MIN_AREA`` pixels
+    that one object covers at least ``MAJORITY`` of, with that object (``"learned"``: the
+    crops the loop makes, boundaries and merges included; a candidate that lands on
+    another object finds no contact on this one's mesh, so it is a negative)."""
+    objects = [o for o in obs.ground_truth.objects]
+    if masks == "true":
+        return [(o, o.modal) for o in objects if int(o.modal.sum()) >= MIN_AREA]
+    if masks != "learned":
+        raise ValueError(f"unknown masks {masks!r} (known: {', '.join(MASK_SOURCES)})")
+    from bt_search.run.perception import Perception
+
+    out = []
+    for seg in Perception().segment(obs, "learned", MIN_AREA):
+        cover = [int(np.count_nonzero(seg.mask & o.modal)) for o in objects]
+        if cover and max(cover) >= MAJORITY * seg.area:
+            out.append((objects[int(np.argmax(cover))], seg.mask))
     return out
 
 
@@ -283,16 +309,17 @@ def _collect(parts: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def generate(
-    count: int, seed: int, split: str, on_shard=None, objects=None
+    count: int, seed: int, split: str, on_shard=None, objects=None, masks: str = "true"
 ) -> dict[str, np.ndarray]:
     """Labelled samples of ``count`` seeded scenes of ``split`` (both kinds) of the object
-    set ``objects`` (default: convex); with ``on_shard(index, arrays)`` they are handed
-    over every ``SHARD_SCENES`` scenes instead of returned."""
+    set ``objects`` (default: convex), sampled in ``masks`` (:func:`sampling_masks`);
+    with ``on_shard(index, arrays)`` they are handed over every ``SHARD_SCENES`` scenes
+    instead of returned."""
     labeller = Labeller()
     parts: dict[str, list[np.ndarray]] = {}
     shard = 0
     for i, b, obs in ds.scenes(count, seed, split, objects=objects):
-        for k, v in scene_samples(b, obs, i, seed, labeller).items():
+        for k, v in scene_samples(b, obs, i, seed, labeller, masks=masks).items():
             parts.setdefault(k, []).extend(v)
         if on_shard is not None and ((i + 1) % SHARD_SCENES == 0 or i + 1 == count):
             on_shard(shard, _collect(parts))
@@ -301,9 +328,12 @@ def generate(
     return _collect(parts)
 
 
-def make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dict:
+def make_data(
+    out: Path, count: int, seed: int, split: str, objects=None, masks: str = "true"
+) -> dict:
     """``bt-search data grasps``: labelled crops of both kinds in shards under ``out``,
-    from heaps of the object set ``objects`` (an ``ObjectSet``; default: convex)."""
+    from heaps of the object set ``objects`` (an ``ObjectSet``; default: convex), sampled
+    in ``masks`` (``--masks``, :func:`sampling_masks`)."""
     t0 = time.perf_counter()
     totals = {"pj": [0, 0], "suction": [0, 0]}
 
@@ -314,13 +344,14 @@ def make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dic
             totals[p][1] += int(arrays[f"{p}_label"].sum())
 
     out.mkdir(parents=True, exist_ok=True)
-    generate(count, seed, split, on_shard=write, objects=objects)
+    generate(count, seed, split, on_shard=write, objects=objects, masks=masks)
     summary = {
         "pj_samples": totals["pj"][0],
         "pj_positive": totals["pj"][1],
         "suction_samples": totals["suction"][0],
         "suction_positive": totals["suction"][1],
         "label_threshold": LABEL_THRESHOLD,
+        "masks": masks,
         "seconds": round(time.perf_counter() - t0, 1),
     }
     ds.write_meta(out, "grasps", count, seed, split, objects, **summary)
