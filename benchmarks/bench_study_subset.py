@@ -1,6 +1,7 @@
 """Rerun the start of the paper's study and compare it with the committed one.
 
     .venv/bin/python benchmarks/bench_study_subset.py [--count 100] [--workers 2]
+        [--study results/paper_study_convex]
 
 For each N in {10, 15, 20}: the first ``count`` heaps of the study (the same seeds),
 generated here and searched by all six trees of the study, into a temporary directory.
@@ -14,7 +15,9 @@ pinned, the same lock and Python, neither made from a dirty tree:
 ``primitives.determinism.exact_match_promised``). Where that promise does not hold, the
 script says why and judges statistically instead: per tree and N, success rate and
 mean actions (over successes) within 3 standard errors of the study's on the same heaps.
-Needs ``results/paper_study_convex/results.jsonl`` (``gunzip -k`` the .gz).
+``--study DIR`` is the study compared with: ``results/paper_study`` (the default: the
+concave set) or ``results/paper_study_convex``; the heaps are drawn from the object set
+its heap files name. Needs ``DIR/results.jsonl`` (``gunzip -k`` the .gz).
 Not a test. ``--count 100`` takes about 10 minutes on 2 cores.
 """
 
@@ -35,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 from bt_search.study.bench import run_bench  # noqa: E402
 from primitives.determinism import describe, environment, exact_match_promised  # noqa: E402
 
-STUDY = ROOT / "results" / "paper_study_convex"
+STUDY = ROOT / "results" / "paper_study"
 TREES = [
     ROOT / "trees" / f"{t}.yaml"
     for t in (
@@ -104,19 +107,36 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=100)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--study", type=Path, default=STUDY, metavar="DIR")
     args = ap.parse_args()
-    study_file = STUDY / "results.jsonl"
+    from bt_search.study.datasets import drawn_from, read_header
+
+    study_file = args.study / "results.jsonl"
+    heap_file = args.study / "heaps_n10.jsonl.gz"
+    objects = drawn_from(read_header(heap_file))["name"] if heap_file.exists() else "convex"
     if not study_file.is_file():
         sys.exit(f"{study_file}: missing; gunzip -k {study_file}.gz first")
     study = {_key(r): r for r in map(json.loads, study_file.read_text().splitlines())}
     here = environment()
     print(f"now:   {describe(here)}")
-    print(f"study: {describe(next(iter(study.values())).get('environment'))}")
+    print(
+        f"study: {describe(next(iter(study.values())).get('environment'))} ({args.study}, "
+        f"object set {objects})"
+    )
     with tempfile.TemporaryDirectory(prefix="study_subset_") as tmp:
         for n in (10, 15, 20):
             out = Path(tmp) / f"n{n}"
             t0 = time.perf_counter()
-            run_bench(TREES, [(n, args.count)], out, args.workers, [], seed=n, progress=False)
+            run_bench(
+                TREES,
+                [(n, args.count)],
+                out,
+                args.workers,
+                [],
+                seed=n,
+                progress=False,
+                backend_options={"object_set": objects},
+            )
             wall = time.perf_counter() - t0
             same = differ = 0
             now = then = heaps = 0.0
