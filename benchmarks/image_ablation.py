@@ -9,7 +9,9 @@ truth, true masks, learned masks, and both on exact images) and prints Markdown 
 1. per tree and stage: success, mean actions over the heaps both it and ground truth
    solved (with the ratio to ground truth's on those heaps), the fraction of suction and
    parallel-jaw attempts that lifted an object, the share of pushes among the actions,
-   and the failure modes;
+   failed grasps and how many of them repeat the step before (the same primitive on the
+   same segment, right after it failed: a tree without memory retries a plan that the
+   unchanged scene gives again), and the failure modes;
 2. why attempts failed: the backend's outcome messages, grouped (ids removed), per stage
    and primitive, as a share of that stage's attempts;
 3. in-loop reliability: the executed grasps binned by the quality the planner predicted,
@@ -82,14 +84,24 @@ def stage_rows(runs: dict[str, dict]) -> list[dict]:
             lifted = Counter()
             n_actions = 0
             pushes = 0
+            failed = repeats = 0
             for r in mine.values():
+                prev = None
                 for s in r["steps"]:
                     n_actions += 1
                     if s["primitive"] == "push":
                         pushes += 1
+                        prev = None
                         continue
                     attempts[s["primitive"]] += 1
                     lifted[s["primitive"]] += s["outcome"] == "lifted"
+                    if s["outcome"] != "lifted":
+                        failed += 1
+                        here = (s["primitive"], s.get("mask", s["object"]))
+                        repeats += prev == here
+                        prev = here
+                    else:
+                        prev = None
             acts = [mine[i]["n_actions"] for i in both]
             gt_acts = [gt[(tree, i)]["n_actions"] for i in both]
             solved = [r["n_actions"] for r in mine.values() if r["success"]]
@@ -104,11 +116,11 @@ def stage_rows(runs: dict[str, dict]) -> list[dict]:
                     "sem_actions": se,
                     "both_solved": len(both),
                     "actions_ratio_to_gt": (sum(acts) / sum(gt_acts)) if gt_acts else None,
-                    "lift": {
-                        k: (lifted[k] / attempts[k] if attempts[k] else None) for k in GRASPS
-                    },
+                    "lift": {k: (lifted[k] / attempts[k] if attempts[k] else None) for k in GRASPS},
                     "attempts": dict(attempts),
                     "push_share": pushes / n_actions if n_actions else 0.0,
+                    "failed_grasps": failed,
+                    "repeated_failures": repeats,
                     "failure_modes": dict(
                         Counter(r["failure_mode"] for r in mine.values() if not r["success"])
                     ),
@@ -176,9 +188,9 @@ def main(argv: list[str]) -> int:
         return 0
     print(
         "| tree | stage | heaps | success | mean actions | actions / GT (both solved) "
-        "| suction lift | jaw lift | pushes | failure modes |"
+        "| suction lift | jaw lift | pushes | failed grasps (repeats) | failure modes |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         ratio = r["actions_ratio_to_gt"]
         fm = ", ".join(f"{k} {v}" for k, v in sorted(r["failure_modes"].items()))
@@ -188,7 +200,8 @@ def main(argv: list[str]) -> int:
             f"| {'–' if ratio is None else f'{ratio:.2f}'} ({r['both_solved']}) "
             f"| {pct(r['lift']['suction'])} of {r['attempts'].get('suction', 0)} "
             f"| {pct(r['lift']['parallel_jaw'])} of {r['attempts'].get('parallel_jaw', 0)} "
-            f"| {100 * r['push_share']:.1f}% | {fm} |"
+            f"| {100 * r['push_share']:.1f}% "
+            f"| {r['failed_grasps']} ({r['repeated_failures']}) | {fm} |"
         )
     print()
     print("Why grasps failed (all trees; share of the stage's attempts of that primitive):")

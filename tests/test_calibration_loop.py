@@ -56,14 +56,27 @@ def test_a_learned_mask_rollout_counts_any_object_lifted(scene):
     assert grasps.rollout(b, g, of_object=True) is (lifted and r.lifted == mid)
 
 
+def _obs_of(seed: int):
+    """The first calibration scene of ``seed`` (what ``calibrate(count=1)`` plans on)."""
+    it = ds.scenes(1, seed, "train", objects="convex")
+    _, _, obs = next(it)
+    it.close()
+    return obs
+
+
 def test_calibrate_records_the_masks_it_planned_on(monkeypatch):
     seen = []
     real = grasps.plan_masks
-    monkeypatch.setattr(grasps, "plan_masks", lambda obs, m: seen.append(m) or real(obs, m))
+    monkeypatch.setattr(
+        grasps,
+        "plan_masks",
+        lambda obs, m, limit=grasps.ROLLOUT_OBJECTS: seen.append((m, limit)) or real(obs, m, limit),
+    )
     policy = gq.load_gqcnn(default_path("gqcnn-suction"), "gqcnn-suction")
     out = grasps.calibrate(policy, count=1, seed=3, objects="convex")
-    assert seen == ["learned"] and out["calibration_heaps"]["masks"] == "learned"
-    assert out["calibration_rollouts"] > 0
+    # every segment's chosen grasp, one rollout each
+    assert seen == [("learned", None)] and out["calibration_heaps"]["masks"] == "learned"
+    assert 0 < out["calibration_rollouts"] <= len(real(_obs_of(3), "learned", None))
 
 
 def test_train_calibrate_usage_errors(tmp_path, capsys):

@@ -582,11 +582,13 @@ def candidate_rollouts(b, policy, chosen, seed, of_object: bool = True) -> list[
     return rows
 
 
-def plan_masks(obs, masks: str) -> list[tuple[int, np.ndarray]]:
-    """The masks a scene's rollouts plan on, ``(id, mask)``, the ``ROLLOUT_OBJECTS`` most
-    visible of at least ``ROLLOUT_MIN_AREA`` pixels: the learned segmenter's on the noisy
-    image (``"learned"``, what the loop plans on; ids are mask ids) or the simulator's
-    visible masks (``"true"``; ids are object ids)."""
+def plan_masks(
+    obs, masks: str, limit: int | None = ROLLOUT_OBJECTS
+) -> list[tuple[int, np.ndarray]]:
+    """The masks a scene's rollouts plan on, ``(id, mask)``, the ``limit`` most visible
+    (all for None) of at least ``ROLLOUT_MIN_AREA`` pixels: the learned segmenter's on the
+    noisy image (``"learned"``, what the loop plans on; ids are mask ids) or the
+    simulator's visible masks (``"true"``; ids are object ids)."""
     if masks == "true":
         found = [(o.id, o.modal) for o in obs.ground_truth.objects]
     elif masks == "learned":
@@ -597,7 +599,7 @@ def plan_masks(obs, masks: str) -> list[tuple[int, np.ndarray]]:
         raise ValueError(f"unknown masks {masks!r} (known: {', '.join(MASK_SOURCES)})")
     found = [(i, m) for i, m in found if int(m.sum()) >= ROLLOUT_MIN_AREA]
     found.sort(key=lambda x: -int(x[1].sum()))
-    return found[:ROLLOUT_OBJECTS]
+    return found if limit is None else found[:limit]
 
 
 def fit_calibration(rows: list[tuple[float, bool]], l2: float = 1.0) -> tuple[float, float]:
@@ -638,21 +640,23 @@ def calibrate(
 ) -> dict:
     """Fit ``policy``'s calibration to rollouts on ``count`` training-split heaps (never the
     test split) of the object set ``objects`` (the set its data were drawn from; default
-    :data:`~bt_search.learning.data.MODELS_OBJECT_SET`): the chosen grasp and one lower-bin
-    candidate of each plan on the 4 most visible masks (:func:`plan_masks`: the learned
-    segmenter's by default, and success = an object lifted out, as in the loop). Sets
-    ``policy.calibration``; returns it with the rollout count."""
+    :data:`~bt_search.learning.data.MODELS_OBJECT_SET`): the grasp each plan chooses, on
+    every mask of at least ``ROLLOUT_MIN_AREA`` pixels (:func:`plan_masks`: the learned
+    segmenter's by default, and success = an object lifted out, as in the loop). Only
+    the chosen grasps: a plan's quality is the best of its candidates' scores, and a best
+    score promises more than a score does (on the loop's hardest objects, a chosen grasp of
+    0.15-0.3 lifted 3-5% of the time); every mask, not the most visible few, because the
+    thresholds decide on the hard ones. Sets ``policy.calibration``; returns it with the
+    rollout count."""
     policy.calibration = None
     rows: list[tuple[float, bool]] = []
     for i, b, obs in ds.scenes(count, seed, "train", objects=objects):
-        for oid, mask in plan_masks(obs, masks):
+        for oid, mask in plan_masks(obs, masks, limit=None):
             g, _ = policy.plan(
                 obs.depth, obs.K, obs.T_world_camera, mask, oid, obs.bin.floor_z, seed=i
             )
             if g is not None:
-                rows.extend(
-                    candidate_rollouts(b, policy, g, [seed, i, oid, 0xCA2], masks == "true")
-                )
+                rows.append((float(g.quality), rollout(b, g, masks == "true")))
     a, bias = fit_calibration(rows) if len(rows) >= 20 else (1.0, 0.0)
     if a > 0:
         policy.calibration = (a, bias)

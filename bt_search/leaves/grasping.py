@@ -7,7 +7,8 @@ import py_trees
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
 from bt_search.leaves.words import counted, id_noun, named
-from bt_search.run.planning import GRASP_POLICIES, PLANNERS
+from bt_search.run.planning import GRASP_POLICIES, PLANNERS, resolve_planner
+from bt_search.run.state import masks_are_objects
 
 OBJECT_FILTERS = ("all", "target", "others")
 
@@ -46,7 +47,12 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
     pushing, t_high with). With ``skip_failed`` an object whose grasp failed in the
     previous timestep is passed over once (the paper's policies have no memory and plan
     the same failing grasp again); with ``avoid_failed`` no grasp is planned within 1 cm of
-    one that failed on the same object earlier in the episode. SUCCESS: ``action`` holds
+    one that failed on the same object earlier in the episode. ``avoid_failed`` is on by
+    default where the image planner plans and off with the mesh planner: the paper's
+    simulated policies have no memory, and their mesh grasps rarely fail, but from an
+    unchanged picture the GQ-CNNs plan a failed grasp again, and such a retry lifted 10%
+    of the time against 72% for other image grasps (issue 21: 22% of the image pipeline's
+    grasps were retries, up to the step limit). SUCCESS: ``action`` holds
     the grasp. FAILURE: no object on the list has a qualifying grasp (failure mode
     ``no_action``); the message says why.
     """
@@ -79,9 +85,10 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         ),
         Arg(
             "avoid_failed",
-            bool,
-            False,
-            "do not plan a grasp again within 1 cm of one that failed on the object",
+            bool | None,
+            None,
+            "do not plan a grasp again within 1 cm of one that failed on the object; "
+            "default: on with the image planner, off with the mesh planner",
         ),
     )
     READS = ("episode", "observation", "priority", "target_id")
@@ -99,10 +106,13 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         best_seen: tuple[float, int] | None = None
         candidates = select_objects(self.bb.priority, target, self.args["objects"])
         skipped = self._just_failed() if self.args["skip_failed"] else None
+        avoid_failed = self.args["avoid_failed"]
+        if avoid_failed is None:  # see the class docstring: memory where images are planned on
+            avoid_failed = resolve_planner(self.args["planner"], obs) == "image"
         for object_id in candidates:
             if object_id == skipped:
                 continue
-            avoid = self._failed_grasps(object_id) if self.args["avoid_failed"] else None
+            avoid = self._failed_grasps(object_id, obs) if avoid_failed else None
             grasp, _ = planner.best_grasp(obs, object_id, policies, self.args["planner"], avoid)
             if grasp is None:
                 continue
@@ -130,12 +140,17 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
             self.feedback_message += f" ({named(obs, skipped)} passed over: its grasp just failed)"
         return Status.FAILURE
 
-    def _failed_grasps(self, object_id: int) -> dict[str, tuple[tuple[float, float, float], ...]]:
+    def _failed_grasps(
+        self, object_id: int, obs
+    ) -> dict[str, tuple[tuple[float, float, float], ...]]:
         """Where this episode's failed grasps on ``object_id`` were (world points, by
-        primitive): jaw centres and suction contacts as commanded."""
+        primitive): jaw centres and suction contacts as commanded. Where ids are a
+        segmenter's (image-only perception) they name other segments in other looks, so
+        every failed grasp of the episode counts: a place is a place."""
+        by_id = masks_are_objects(obs)
         out: dict[str, list] = {}
         for s in self.bb.episode.steps:
-            if s.chosen != object_id or not _failed_grasp(s):
+            if (by_id and s.chosen != object_id) or not _failed_grasp(s):
                 continue
             a = s.action
             point = getattr(a, "center", None) or getattr(a, "point", None)
