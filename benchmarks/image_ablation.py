@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/image_ablation.py [results/image_pipeline/ablation] [--json]
 
-Reads ``DIR/STAGE/results.jsonl`` (or ``.jsonl.gz``) for each stage that is there (see
+Reads ``DIR/STAGE/results.jsonl`` (or ``.jsonl.gz``) for each stage that is there
+(ground truth from ``DIR/../ground_truth`` where ``DIR`` has none; see
 ``results/image_pipeline/ablation/COMMAND``: the same trees on the same heaps with ground
 truth, true masks, learned masks, and both on exact images) and prints Markdown tables:
 
@@ -176,6 +177,8 @@ def main(argv: list[str]) -> int:
     args = [a for a in argv if not a.startswith("--")]
     root = Path(args[0]) if args else Path("results/image_pipeline/ablation")
     runs = {s: read(root / s / "results.jsonl") for s in STAGES}
+    if not runs["ground_truth"]:  # a sub-study (before_memory/) compares with its parent's
+        runs["ground_truth"] = read(root.parent / "ground_truth" / "results.jsonl")
     runs = {s: r for s, r in runs.items() if r}
     if not runs:
         print(f"{root}: no stage's results.jsonl found", file=sys.stderr)
