@@ -328,9 +328,11 @@ def _plot_vs_size(path: Path, summary: dict) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     trees = sorted({r["tree"] for r in summary["rows"]}, key=_tree_order)
+    drawn = 0
     for tree in trees:
         pts = [r for r in summary["rows"] if r["tree"] == tree and r["mean_actions"] is not None]
         if pts:
+            drawn += 1
             ax.errorbar(
                 [r["heap_size"] for r in pts],
                 [r["mean_actions"] for r in pts],
@@ -342,7 +344,7 @@ def _plot_vs_size(path: Path, summary: dict) -> None:
     ax.set_xlabel("heap size N")
     ax.set_ylabel("mean actions (successes) ± SEM")
     ax.grid(alpha=0.3)
-    if trees:
+    if drawn:  # a bench whose every episode failed has no mean actions to draw
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
