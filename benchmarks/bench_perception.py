@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_perception.py [--count 10] [--heap-size 15] [--seed 0]
                                                     [--tree trees/largest_first_push.yaml]
+                                                    [--objects convex]
 
 Runs ``count`` episodes of the tree with ``--perception image`` on test-split heaps and,
 for every timestep (every tick that looked at the bin), the seconds spent segmenting,
@@ -67,9 +68,10 @@ def main() -> int:
     ap.add_argument("--heap-size", type=int, default=15)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tree", default=str(ROOT / "trees" / "largest_first_push.yaml"))
+    ap.add_argument("--objects", default=None, help="the object set (default: the bin's, concave)")
     args = ap.parse_args()
     tree = load_tree(args.tree)
-    backend = PybulletBackend(perception="image", split="test")
+    backend = PybulletBackend(perception="image", split="test", object_set=args.objects)
     planner = GraspPlanner(cache_dir=cache_dir())
     perception = TimedPerception()
     rows: list[dict[str, float]] = []
@@ -78,7 +80,13 @@ def main() -> int:
     try:
         for i in range(args.count):
             heap = backend.generate_heap(args.heap_size, heap_seed(args.seed, i))
-            last = {"obs": None, "seg": 0.0, "rec": 0.0, "plan": 0.0}
+            # the counters run on across episodes: each episode's first look is timed from here
+            last = {
+                "obs": None,
+                "seg": perception.seconds["segmentation"],
+                "rec": perception.seconds["recognition"],
+                "plan": planner.timers["planning"],
+            }
 
             def on_tick(bt, status, last=last) -> None:
                 obs = py_trees.blackboard.Blackboard.get("/observation")
