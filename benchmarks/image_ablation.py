@@ -24,13 +24,16 @@ that is the object the tool met, not necessarily the segment's majority object).
 
 from __future__ import annotations
 
-import gzip
 import json
 import math
 import re
+import runpy
 import sys
 from collections import Counter, defaultdict
 from pathlib import Path
+
+# the bench-record reader of the sibling script (both standard library only)
+read_finished = runpy.run_path(str(Path(__file__).with_name("image_vs_truth.py")))["_read"]
 
 STAGES = ("ground_truth", "true_masks", "true_masks_exact", "learned_masks", "learned_masks_exact")
 BINS = (0.0, 0.15, 0.3, 0.5, 0.75, 0.9, 1.0001)
@@ -38,21 +41,11 @@ GRASPS = ("suction", "parallel_jaw")
 
 
 def read(path: Path) -> dict[tuple[str, int], dict]:
-    """Finished records by (tree, heap index)."""
-    if path.exists():
-        text = path.read_text()
-    elif Path(f"{path}.gz").exists():
-        with gzip.open(f"{path}.gz", "rt") as fh:
-            text = fh.read()
-    else:
+    """Finished records by (tree, heap index), as ``image_vs_truth.py`` reads them; empty
+    for a stage that did not run."""
+    if not path.exists() and not Path(f"{path}.gz").exists():
         return {}
-    out = {}
-    for line in text.splitlines():
-        if line.strip():
-            r = json.loads(line)
-            if "error" not in r:
-                out[(Path(r["tree_file"]).stem, int(r["index"]))] = r
-    return out
+    return read_finished(path)
 
 
 def why(message: str) -> str:

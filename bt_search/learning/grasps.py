@@ -273,18 +273,14 @@ def sampling_masks(obs, masks: str) -> list[tuple[object, np.ndarray]]:
     that one object covers at least ``MAJORITY`` of, with that object (``"learned"``: the
     crops the loop makes, boundaries and merges included; a candidate that lands on
     another object finds no contact on this one's mesh, so it is a negative)."""
-    objects = [o for o in obs.ground_truth.objects]
+    objects = list(obs.ground_truth.objects)
     if masks == "true":
         return [(o, o.modal) for o in objects if int(o.modal.sum()) >= MIN_AREA]
-    if masks != "learned":
-        raise ValueError(f"unknown masks {masks!r} (known: {', '.join(MASK_SOURCES)})")
-    from bt_search.run.perception import Perception
-
-    out = []
-    for seg in Perception().segment(obs, "learned", MIN_AREA):
-        cover = [int(np.count_nonzero(seg.mask & o.modal)) for o in objects]
-        if cover and max(cover) >= MAJORITY * seg.area:
-            out.append((objects[int(np.argmax(cover))], seg.mask))
+    out = []  # in the segmenter's order (its mask ids), as the loop meets the segments
+    for _, seg in sorted(plan_masks(obs, masks, limit=None, min_area=MIN_AREA), key=lambda x: x[0]):
+        cover = [int(np.count_nonzero(seg & o.modal)) for o in objects]
+        if cover and max(cover) >= MAJORITY * np.count_nonzero(seg):
+            out.append((objects[int(np.argmax(cover))], seg))
     return out
 
 
@@ -583,23 +579,22 @@ def candidate_rollouts(b, policy, chosen, seed, of_object: bool = True) -> list[
 
 
 def plan_masks(
-    obs, masks: str, limit: int | None = ROLLOUT_OBJECTS
+    obs, masks: str, limit: int | None = ROLLOUT_OBJECTS, min_area: int = ROLLOUT_MIN_AREA
 ) -> list[tuple[int, np.ndarray]]:
     """The masks a scene's rollouts plan on, ``(id, mask)``, the ``limit`` most visible
-    (all for None) of at least ``ROLLOUT_MIN_AREA`` pixels: the learned segmenter's on the
-    noisy image (``"learned"``, what the loop plans on; ids are mask ids) or the
-    simulator's visible masks (``"true"``; ids are object ids)."""
+    (all for None) of at least ``min_area`` pixels: the learned segmenter's on the noisy
+    image (``"learned"``, what the loop plans on; ids are mask ids) or the simulator's
+    visible masks (``"true"``; ids are object ids)."""
     if masks == "true":
-        found = [(o.id, o.modal) for o in obs.ground_truth.objects]
+        found = [(o.id, o.modal, int(o.modal.sum())) for o in obs.ground_truth.objects]
     elif masks == "learned":
         from bt_search.run.perception import Perception
 
-        found = [(m.id, m.mask) for m in Perception().segment(obs, "learned", 1)]
+        found = [(m.id, m.mask, m.area) for m in Perception().segment(obs, "learned", 1)]
     else:
         raise ValueError(f"unknown masks {masks!r} (known: {', '.join(MASK_SOURCES)})")
-    found = [(i, m) for i, m in found if int(m.sum()) >= ROLLOUT_MIN_AREA]
-    found.sort(key=lambda x: -int(x[1].sum()))
-    return found if limit is None else found[:limit]
+    found = sorted((x for x in found if x[2] >= min_area), key=lambda x: -x[2])
+    return [(i, m) for i, m, _ in (found if limit is None else found[:limit])]
 
 
 def fit_calibration(rows: list[tuple[float, bool]], l2: float = 1.0) -> tuple[float, float]:
