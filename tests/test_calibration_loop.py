@@ -123,3 +123,127 @@ def test_data_masks_is_for_grasps_only(tmp_path, capsys):
     assert main([*argv, "--masks", "learned"]) == 2
     assert "--masks is for grasps data" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_mined_samples_are_the_policys_best_scored_candidates(scene):
+    """--from-policy: each learned segment's samples are the top candidates of the loop's
+    own plan there (the network scores the mined crops as the plan scored them), labelled
+    on the segment's majority object."""
+    b, obs = scene
+    policies = grasps.loop_policies()
+    labeller = grasps.Labeller()
+    out = grasps.policy_samples(b, obs, 0, 3, labeller, policies)
+    pairs = grasps.sampling_masks(obs, "learned")
+    assert out["suction_crops"] and out["pj_crops"]
+    for prefix, policy in policies.items():
+        got = np.concatenate(out[f"{prefix}_quality"])
+        assert len(got) <= len(pairs) * grasps.POLICY_TOP[prefix]
+        objects = {int(x) for a in out[f"{prefix}_object"] for x in a}
+        assert objects <= {o.id for o, _ in pairs}
+        # the crops are the plan's: the network's scores of them are the plan's best ones
+        crops = np.concatenate(out[f"{prefix}_crops"]).astype(np.float32)
+        scal = np.concatenate(out[f"{prefix}_scalars"])
+        scored = policy.predict(crops, scal)
+        assert scored.min() >= 0
+        o, mask = pairs[0]
+        k = len(out[f"{prefix}_quality"][0])
+        rng = np.random.default_rng([3, 0, int(o.id), 0x3F0C])
+        seeds = [int(rng.integers(2**31)) for _ in range(2 if prefix == "pj" else 4)]
+        g, _ = policy.plan(
+            obs.depth,
+            obs.K,
+            obs.T_world_camera,
+            mask,
+            o.id,
+            obs.bin.floor_z,
+            seed=seeds[0] if prefix == "pj" else seeds[2],
+        )
+        best = np.sort(policy.last[2])[::-1][:k]
+        np.testing.assert_allclose(np.sort(scored[:k])[::-1], best, atol=2e-3)
+        assert {0, 1} >= set(np.unique(np.concatenate(out[f"{prefix}_label"])))
+
+
+def test_train_takes_several_grasps_data_sets_of_one_object_set(tmp_path, capsys):
+    base, mined, other = tmp_path / "base", tmp_path / "mined", tmp_path / "other"
+    assert (
+        main(
+            [
+                "data",
+                "grasps",
+                "--count",
+                "1",
+                "--seed",
+                "2",
+                "--objects",
+                "convex",
+                "--out",
+                str(base),
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "data",
+                "grasps",
+                "--count",
+                "1",
+                "--seed",
+                "3",
+                "--objects",
+                "convex",
+                "--from-policy",
+                "--out",
+                str(mined),
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    meta = ds.read_meta(mined, "grasps")
+    assert meta["masks"] == "learned" and meta["from_policy"]["gqcnn-pj"]
+    metas, arrays = grasps.read_data("gqcnn-suction", [base, mined])
+    n = [len(ds.read_shards(d)["suction_label"]) for d in (base, mined)]
+    assert len(arrays["suction_label"]) == sum(n)
+    scenes = arrays["suction_scene"]
+    assert (scenes[: n[0]] < grasps.SCENE_OFFSET).all() and (
+        scenes[n[0] :] >= grasps.SCENE_OFFSET
+    ).all()
+    # a data set of another object set is refused, in one line
+    assert (
+        main(
+            [
+                "data",
+                "grasps",
+                "--count",
+                "1",
+                "--seed",
+                "2",
+                "--objects",
+                "concave",
+                "--out",
+                str(other),
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    argv = [
+        "train",
+        "gqcnn-suction",
+        "--data",
+        str(base),
+        "--data",
+        str(other),
+        "--out",
+        str(tmp_path / "m.pt"),
+    ]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--data {other}: drawn from the object set 'concave'" in err and "\n" not in err.strip()
+    # several --data are for the GQ-CNNs only; --from-policy for grasps data only
+    argv = ["train", "segmenter", "--data", str(base), "--data", str(mined), "--out", "x.pt"]
+    assert main(argv) == 2 and "one --data" in capsys.readouterr().err
+    argv = ["data", "segmentation", "--count", "1", "--from-policy", "--out", str(tmp_path / "s")]
+    assert main(argv) == 2 and "--from-policy is for grasps data" in capsys.readouterr().err

@@ -1,8 +1,9 @@
 """``bt-search data``, ``train`` and ``eval``: the learned models' data, training, evaluation.
 
 bt-search data {segmentation,recognition,grasps} --count N --seed S --out DIR [--split SPLIT]
-               [--objects SET] [--masks true|learned (grasps)]
-bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR --out FILE
+               [--objects SET] [--masks true|learned (grasps)] [--from-policy (grasps)]
+bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR [--data DIR (GQ-CNNs)]
+                --out FILE
                 [--epochs E] [--device cpu|cuda] [--seed S]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true]
 bt-search eval {segmenter,recognizer,gqcnn-pj,gqcnn-suction} [--count N] [--seed S]
@@ -54,7 +55,13 @@ def cmd_data(args: argparse.Namespace) -> int:
     backend = make_backend("pybullet", **with_objects({}, args.objects or MODELS_OBJECT_SET))
     objects = backend.object_set
     backend.close()
+    if args.from_policy and args.kind != "grasps":
+        raise UsageError(f"data {args.kind}: --from-policy is for grasps data")
+    if args.from_policy and args.masks == "true":
+        raise UsageError("data grasps --from-policy plans on the learned masks: drop --masks true")
     extra = {} if args.masks is None else {"masks": args.masks}
+    if args.from_policy:
+        extra["from_policy"] = True
     summary = dataset_module(args.kind).make_data(
         out, args.count, args.seed, args.split, objects=objects, **extra
     )
@@ -74,9 +81,15 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"train {args.model}: --{' and --'.join(missing)} required (or --calibrate FILE)"
         )
 
+    if len(args.data) > 1 and args.model not in ("gqcnn-pj", "gqcnn-suction"):
+        raise UsageError(
+            f"train {args.model}: one --data (several are for the GQ-CNNs: a sampled set "
+            "and one mined with --from-policy)"
+        )
+    data = [Path(d) for d in args.data] if len(args.data) > 1 else Path(args.data[0])
     unpin_torch_for_training()  # before torch loads: training runs this CPU's fast kernels
     metrics = model_module(args.model).train(
-        args.model, Path(args.data), Path(args.out), args.epochs, args.device, args.seed
+        args.model, data, Path(args.out), args.epochs, args.device, args.seed
     )
     print(json.dumps(metrics))
     print(f"wrote {args.out}", file=sys.stderr)
@@ -147,6 +160,14 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         help="grasps: sample candidates in the simulator's visible masks (true, the default) "
         "or in the learned segmenter's, as the loop does (learned)",
     )
+    d.add_argument(
+        "--from-policy",
+        action="store_true",
+        help="grasps: mine the candidates the loop's own GQ-CNN policies choose (the models "
+        "BT_SEARCH_MODELS or models/ holds; their best-scored ones, CEM included) on the "
+        "learned segmenter's masks, labelled on the meshes: hard examples to train on "
+        "beside a sampled set",
+    )
     add_objects_option(
         d,
         "the object set scenes are drawn from: convex (the default here: the set the "
@@ -157,7 +178,13 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
 
     t = sub.add_parser("train", help="train a model on a data set")
     t.add_argument("model", choices=sorted(MODELS))
-    t.add_argument("--data", metavar="DIR", help="the data set (required unless --calibrate)")
+    t.add_argument(
+        "--data",
+        metavar="DIR",
+        action="append",
+        help="the data set (required unless --calibrate); GQ-CNNs take several (repeat it: "
+        "trained on all together)",
+    )
     t.add_argument("--out", metavar="FILE", help="the checkpoint to write")
     t.add_argument(
         "--calibrate",

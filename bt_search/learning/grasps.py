@@ -212,6 +212,16 @@ def _perturbed(img, geom, base, n: int, rng):
     return perturb(img, geom, base, pick, rng, gq.CEMSettings())
 
 
+def _add(out: dict[str, list[np.ndarray]], prefix, crops, scal, q, oid, index) -> None:
+    """Append one object's labelled samples to a scene's ``out`` arrays."""
+    out.setdefault(f"{prefix}_crops", []).append(crops.astype(np.float16))
+    out.setdefault(f"{prefix}_scalars", []).append(scal.astype(np.float32))
+    out.setdefault(f"{prefix}_quality", []).append(q.astype(np.float32))
+    out.setdefault(f"{prefix}_label", []).append((q >= LABEL_THRESHOLD).astype(np.uint8))
+    out.setdefault(f"{prefix}_scene", []).append(np.full(len(q), index, np.int32))
+    out.setdefault(f"{prefix}_object", []).append(np.full(len(q), oid, np.int32))
+
+
 def scene_samples(
     b,
     obs,
@@ -233,12 +243,7 @@ def scene_samples(
     out: dict[str, list[np.ndarray]] = {}
 
     def add(prefix, crops, scal, q, oid):
-        out.setdefault(f"{prefix}_crops", []).append(crops.astype(np.float16))
-        out.setdefault(f"{prefix}_scalars", []).append(scal.astype(np.float32))
-        out.setdefault(f"{prefix}_quality", []).append(q.astype(np.float32))
-        out.setdefault(f"{prefix}_label", []).append((q >= LABEL_THRESHOLD).astype(np.uint8))
-        out.setdefault(f"{prefix}_scene", []).append(np.full(len(q), index, np.int32))
-        out.setdefault(f"{prefix}_object", []).append(np.full(len(q), oid, np.int32))
+        _add(out, prefix, crops, scal, q, oid, index)
 
     for o, mask in sampling_masks(obs, masks):
         rng = np.random.default_rng([int(seed), int(index), int(o.id), 0x64A5])
@@ -284,6 +289,60 @@ def sampling_masks(obs, masks: str) -> list[tuple[object, np.ndarray]]:
     return out
 
 
+POLICY_TOP = {"pj": 12, "suction": 8}
+"""Candidates kept from each plan of the policy when the data are mined from it
+(``--from-policy``): its best-scored ones, CEM rounds included."""
+
+
+def policy_samples(
+    b, obs, index: int, seed: int, labeller: Labeller, policies: dict, exact=None, top=POLICY_TOP
+) -> dict[str, list[np.ndarray]]:
+    """Labelled crops of what the loop's own policies choose in one scene: on every learned
+    segment that one object mostly covers (:func:`sampling_masks` ``"learned"``), each
+    GQ-CNN policy of ``policies`` (``{"pj": policy, "suction": policy}``) plans as in an
+    episode, and its ``top`` best-scored candidates are labelled on that object's mesh.
+    These are the hard examples (Dex-Net 4.0's on-policy data): the network trained on
+    sampled candidates ranks well, but its CEM climbs to the grasps it over-scores (jaw
+    precision at 0.5 was 0.27), and those are the ones it executes."""
+    exact = exact if exact is not None else b.observe_with_truth(noisy=False)
+    hm = labeller.planner.heightmap(exact)
+    img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
+    out: dict[str, list[np.ndarray]] = {}
+    for o, mask in sampling_masks(obs, "learned"):
+        rng = np.random.default_rng([int(seed), int(index), int(o.id), 0x3F0C])
+        for prefix, policy in policies.items():
+            g, _ = policy.plan(
+                img,
+                obs.K,
+                obs.T_world_camera,
+                mask,
+                o.id,
+                obs.bin.floor_z,
+                seed=int(rng.integers(2**31)),
+            )
+            if g is None:
+                continue
+            _, cand, q, _ = policy.last
+            order = np.argsort(-q, kind="stable")[: top[prefix]]
+            c = cand.take(order[q[order] >= 0])
+            if prefix == "pj":
+                ql = labeller.jaw(img, c, o, hm, seed=int(rng.integers(2**31)))
+                crops, scal = gq.jaw_inputs(img, c)
+            else:
+                ql = labeller.suction_quality(c, o, hm, seed=int(rng.integers(2**31)))
+                crops, scal = gq.suction_inputs(img, c)
+            _add(out, prefix, crops, scal, ql, o.id, index)
+    return out
+
+
+def loop_policies() -> dict:
+    """The GQ-CNN policies the loop loads (``BT_SEARCH_MODELS`` or ``models/``), by data
+    prefix, for mining (:func:`policy_samples`)."""
+    from primitives.learned.checkpoint import default_path
+
+    return {KIND_PREFIX[k]: gq.load_gqcnn(default_path(k), k) for k in KIND_PREFIX}
+
+
 def _empty(prefix: str) -> dict[str, np.ndarray]:
     s = gq.N_SCALARS["gqcnn-pj" if prefix == "pj" else "gqcnn-suction"]
     return {
@@ -305,17 +364,28 @@ def _collect(parts: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def generate(
-    count: int, seed: int, split: str, on_shard=None, objects=None, masks: str = "true"
+    count: int,
+    seed: int,
+    split: str,
+    on_shard=None,
+    objects=None,
+    masks: str = "true",
+    policies: dict | None = None,
 ) -> dict[str, np.ndarray]:
     """Labelled samples of ``count`` seeded scenes of ``split`` (both kinds) of the object
-    set ``objects`` (default: convex), sampled in ``masks`` (:func:`sampling_masks`);
-    with ``on_shard(index, arrays)`` they are handed over every ``SHARD_SCENES`` scenes
-    instead of returned."""
+    set ``objects`` (default: convex), sampled in ``masks`` (:func:`sampling_masks`), or
+    mined from ``policies`` (:func:`policy_samples`) when given; with
+    ``on_shard(index, arrays)`` they are handed over every ``SHARD_SCENES`` scenes instead
+    of returned."""
     labeller = Labeller()
     parts: dict[str, list[np.ndarray]] = {}
     shard = 0
     for i, b, obs in ds.scenes(count, seed, split, objects=objects):
-        for k, v in scene_samples(b, obs, i, seed, labeller, masks=masks).items():
+        if policies is not None:
+            samples = policy_samples(b, obs, i, seed, labeller, policies)
+        else:
+            samples = scene_samples(b, obs, i, seed, labeller, masks=masks)
+        for k, v in samples.items():
             parts.setdefault(k, []).extend(v)
         if on_shard is not None and ((i + 1) % SHARD_SCENES == 0 or i + 1 == count):
             on_shard(shard, _collect(parts))
@@ -325,12 +395,25 @@ def generate(
 
 
 def make_data(
-    out: Path, count: int, seed: int, split: str, objects=None, masks: str = "true"
+    out: Path,
+    count: int,
+    seed: int,
+    split: str,
+    objects=None,
+    masks: str = "true",
+    from_policy: bool = False,
 ) -> dict:
     """``bt-search data grasps``: labelled crops of both kinds in shards under ``out``,
     from heaps of the object set ``objects`` (an ``ObjectSet``; default: convex), sampled
-    in ``masks`` (``--masks``, :func:`sampling_masks`)."""
+    in ``masks`` (``--masks``, :func:`sampling_masks`), or mined from the loop's own
+    policies on the learned segmenter's masks (``--from-policy``, :func:`policy_samples`;
+    the checkpoints' digests are recorded)."""
+    from primitives.learned.checkpoint import digests
+
     t0 = time.perf_counter()
+    policies = loop_policies() if from_policy else None
+    if from_policy:
+        masks = "learned"
     totals = {"pj": [0, 0], "suction": [0, 0]}
 
     def write(index, arrays):
@@ -340,7 +423,7 @@ def make_data(
             totals[p][1] += int(arrays[f"{p}_label"].sum())
 
     out.mkdir(parents=True, exist_ok=True)
-    generate(count, seed, split, on_shard=write, objects=objects, masks=masks)
+    generate(count, seed, split, on_shard=write, objects=objects, masks=masks, policies=policies)
     summary = {
         "pj_samples": totals["pj"][0],
         "pj_positive": totals["pj"][1],
@@ -348,6 +431,7 @@ def make_data(
         "suction_positive": totals["suction"][1],
         "label_threshold": LABEL_THRESHOLD,
         "masks": masks,
+        **({"from_policy": digests()} if from_policy else {}),
         "seconds": round(time.perf_counter() - t0, 1),
     }
     ds.write_meta(out, "grasps", count, seed, split, objects, **summary)
@@ -498,15 +582,45 @@ def _auc(p: np.ndarray, y: np.ndarray) -> float:
     return float((ranks[y].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
 
 
-def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, seed: int) -> dict:
-    """``bt-search train gqcnn-pj|gqcnn-suction``: fit on a grasps data set, save ``out``."""
+def read_data(kind: str, data: list[Path]) -> tuple[list[dict], dict[str, np.ndarray]]:
+    """The metas and the ``kind`` arrays of one or several grasps data sets, concatenated
+    (each set's scene indices offset so that validation scenes stay whole); UsageError if
+    they were drawn from different object sets."""
+    from bt_search.errors import UsageError
+
+    metas = [ds.read_meta(d, "grasps") for d in data]
+    stamps = [ds.drawn_from(m) for m in metas]
+    for d, st in zip(data[1:], stamps[1:], strict=True):
+        if (st.get("name"), st.get("digest")) != (stamps[0].get("name"), stamps[0].get("digest")):
+            raise UsageError(
+                f"--data {d}: drawn from the object set {st.get('name')!r}, but --data "
+                f"{data[0]} from {stamps[0].get('name')!r} ({stamps[0].get('digest')}): "
+                "train on data of one set"
+            )
+    prefix = KIND_PREFIX[kind] + "_"
+    parts: dict[str, list[np.ndarray]] = {}
+    for n, d in enumerate(data):
+        for k, v in ds.read_shards(d).items():
+            if k.startswith(prefix):
+                parts.setdefault(k, []).append(v + n * SCENE_OFFSET if k.endswith("_scene") else v)
+    return metas, {k: np.concatenate(v) for k, v in parts.items()}
+
+
+SCENE_OFFSET = 1_000_000  # scene indices of the n-th data set of a training are offset n x this
+
+
+def train(
+    kind: str, data: Path | list[Path], out: Path, epochs: int | None, device: str, seed: int
+) -> dict:
+    """``bt-search train gqcnn-pj|gqcnn-suction``: fit on one or several grasps data sets
+    (``--data`` repeated: say the sampled set and one mined from the policy), save ``out``."""
     import sys
 
     from primitives.learned.checkpoint import save
 
-    meta = ds.read_meta(data, "grasps")
-    prefix = KIND_PREFIX[kind] + "_"
-    arrays = {k: v for k, v in ds.read_shards(data).items() if k.startswith(prefix)}
+    data = [Path(d) for d in data] if isinstance(data, (list, tuple)) else [Path(data)]
+    metas, arrays = read_data(kind, data)
+    meta = metas[0]
     ep = int(epochs) if epochs else TRAIN["epochs"]
     net, config, metrics = fit(
         kind,
@@ -530,7 +644,17 @@ def train(kind: str, data: Path, out: Path, epochs: int | None, device: str, see
         {
             "command": " ".join(["bt-search", *sys.argv[1:]]),
             "data": {k: meta.get(k) for k in ("count", "seed", "split", "command")}
-            | {"object_set": drawn},
+            | {"object_set": drawn}
+            | (
+                {
+                    "more": [
+                        {k: m.get(k) for k in ("count", "seed", "split", "command", "masks")}
+                        for m in metas[1:]
+                    ]
+                }
+                if len(metas) > 1
+                else {}
+            ),
             "epochs": ep,
             "label_threshold": LABEL_THRESHOLD,
             "metrics": {k: v for k, v in metrics.items() if k != "history"} | last,
