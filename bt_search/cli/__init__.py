@@ -1,8 +1,8 @@
 """``bt-search``: validate, list, render and run search trees; heap datasets; benchmarks.
 
 One module per command group: ``trees`` (validate, leaves, render), ``run`` (run, demo),
-``heaps`` (heaps generate, heaps show), ``bench``, ``replay``, ``learning`` (data, train,
-eval); ``common`` holds what they share.
+``heaps`` (heaps generate, heaps show), ``bench``, ``compare`` (two trees heap by heap),
+``replay``, ``learning`` (data, train, eval); ``common`` holds what they share.
 
 Every user error (a broken tree, a bad argument, an impossible request) is one line on
 stderr and exit status 2; never a traceback.
@@ -17,6 +17,7 @@ import sys
 from backends.yumi.errors import RobotError
 from bt_search.cli.bench import add_bench_commands
 from bt_search.cli.common import EXIT_USAGE
+from bt_search.cli.compare import add_compare_commands
 from bt_search.cli.heaps import add_heaps_commands
 from bt_search.cli.learning import add_learning_commands
 from bt_search.cli.objects import add_objects_commands
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_commands(sub)
     add_heaps_commands(sub)
     add_bench_commands(sub)
+    add_compare_commands(sub)
     add_replay_commands(sub)
     add_learning_commands(sub)
     add_objects_commands(sub)

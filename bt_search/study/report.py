@@ -7,7 +7,9 @@ failure modes, per-primitive success of attempts and mean reward per action.
 other backend options, object set, supervisor, checkpoints). ``write_report`` writes
 ``summary.json``, ``summary.md`` (those settings, then the Table I/II layout, with the
 paper's Table I beside ours at N = 15), ``cumulative_success.png`` (Fig. 4B) and
-``actions_vs_heap_size.png`` (Fig. 4A).
+``actions_vs_heap_size.png`` (Fig. 4A). Where several trees ran on the same heaps,
+``paired`` compares each with a reference tree heap by heap (``bt_search.study.compare``):
+a "Paired comparison" section of summary.md and ``paired`` in summary.json.
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ import math
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
+
+from bt_search.errors import UsageError
+from bt_search.study.compare import RESAMPLES, Side, compare
 
 PRIMITIVES = ("suction", "parallel_jaw", "push")
 # outcome that counts as a successful attempt of each primitive
@@ -105,6 +110,46 @@ def summarize(results: list[dict]) -> dict[str, Any]:
             }
         )
     return {"episodes": sum(r["episodes"] for r in rows), "rows": rows}
+
+
+REFERENCE_TREE = "largest_first_push"
+"""The tree the others are compared with, heap by heap, where it ran (the paper's best)."""
+
+
+def paired(results: list[dict], resamples: int = RESAMPLES, seed: int = 0) -> list[dict]:
+    """Per heap size where several trees ran, each tree compared with the reference heap by
+    heap (:func:`bt_search.study.compare.compare`, B the tree, A the reference): the
+    reference is REFERENCE_TREE where it ran at that size, else the first tree in the
+    report's order. One entry per (heap size, tree): ``heap_size``, ``reference``,
+    ``tree``, then the comparison's statistics (``heaps``, ``success``, ``solved``,
+    ``actions``, ``bootstrap``), or ``not_compared``: why not (their heaps differ). Error
+    lines are left out (a tree whose episode raised lacks that heap)."""
+    groups: dict[tuple[int, str], list[dict]] = defaultdict(list)
+    for r in results:
+        if "error" not in r:
+            groups[(int(r["heap_size"]), r["tree"])].append(r)
+    out = []
+    for n in sorted({k[0] for k in groups}):
+        trees = sorted((t for m, t in groups if m == n), key=_tree_order)
+        if len(trees) < 2:
+            continue
+        ref = REFERENCE_TREE if REFERENCE_TREE in trees else trees[0]
+        sides = {
+            t: Side(t, t, groups[(n, t)][0]["tree_file"], tuple(groups[(n, t)])) for t in trees
+        }
+        for t in trees:
+            if t == ref:
+                continue
+            entry: dict[str, Any] = {"heap_size": n, "reference": ref, "tree": t}
+            try:
+                found = compare(sides[ref], sides[t], resamples=resamples, seed=seed)
+            except UsageError as e:
+                entry["not_compared"] = str(e)
+            else:
+                keep = ("heaps", "success", "solved", "actions", "bootstrap")
+                entry.update({k: found[k] for k in keep})
+            out.append(entry)
+    return out
 
 
 BACKEND_DEFAULTS = {"perception": "ground_truth", "split": "all"}
@@ -219,6 +264,73 @@ def _fmt_actions(mean: float | None, sem: float) -> str:
     return "–" if mean is None else f"{mean:.2f} ± {sem:.2f}"
 
 
+def _signed_ci(
+    x: float | None, iv: list[float] | None, scale: float = 1.0, fmt: str = "+.2f"
+) -> str:
+    """``x`` (times ``scale``) and its interval ``[lo, hi]`` in brackets; – for None."""
+    if x is None:
+        return "–"
+    shown = f"{x * scale:{fmt}}"
+    return shown if iv is None else f"{shown} [{iv[0] * scale:{fmt}}, {iv[1] * scale:{fmt}}]"
+
+
+def _p_value(p: float | None) -> str:
+    return "–" if p is None else (f"{p:.2g}" if p < 0.001 else f"{p:.3f}")
+
+
+def _paired_markdown(entries: list[dict]) -> list[str]:
+    """The "Paired comparison" section (empty without entries)."""
+    if not entries:
+        return []
+    boot = next((e["bootstrap"] for e in entries if "bootstrap" in e), None)
+    lines = [
+        "",
+        "## Paired comparison",
+        "",
+        "Each policy against the reference (vs) on the same heaps, heap by heap, as"
+        " `bt-search compare` does (docs/compare.md says how to read it). Success is the"
+        " policy's, Δ success the policy's minus the reference's (points) with McNemar's exact"
+        " p; only policy / only vs count the heaps one of them alone solved. Actions are over"
+        " the heaps both solved: the reference's mean, the policy's, Δ actions (policy minus"
+        " reference) and their ratio policy / reference, with the sign test's and Wilcoxon's"
+        " signed-rank p (zero differences: Pratt).",
+    ]
+    if boot is not None:
+        lines[-1] += (
+            f" Intervals: {100 * boot['confidence']:.0f}% paired bootstrap over the heaps"
+            f" ({boot['resamples']} resamples, seed {boot['seed']})."
+        )
+    compared = [e for e in entries if "not_compared" not in e]
+    refused = [e for e in entries if "not_compared" in e]
+    if compared:
+        lines += [
+            "",
+            "| policy | vs | N | heaps | success | Δ success | McNemar p | only policy / only vs"
+            " | both solved | vs actions | actions | Δ actions | ratio | sign p | Wilcoxon p |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+    for e in compared:
+        su, so, ac = e["success"], e["solved"], e["actions"]
+        lines.append(
+            f"| {e['tree']} | {e['reference']} | {e['heap_size']} | {e['heaps']} |"
+            f" {100 * su['b']:.1f}% | {_signed_ci(su['difference'], su['interval'], 100, '+.1f')}"
+            f" | {_p_value(su['mcnemar_p'])} | {so['only_b']} / {so['only_a']} | {so['both']} |"
+            f" {_signed_ci(ac['mean_a'], None, fmt='.2f')} |"
+            f" {_signed_ci(ac['mean_b'], None, fmt='.2f')} |"
+            f" {_signed_ci(ac['difference'], ac['difference_interval'])} |"
+            f" {_signed_ci(ac['ratio'], ac['ratio_interval'], fmt='.3f')} |"
+            f" {_p_value(ac['sign_p'])} | {_p_value(ac['wilcoxon_p'])} |"
+        )
+    if refused:
+        lines += [""]
+        lines += [
+            f"- {e['tree']} at N = {e['heap_size']} is not compared with {e['reference']}:"
+            f" {e['not_compared']}"
+            for e in refused
+        ]
+    return lines
+
+
 def _markdown(
     summary: dict,
     errors: list[dict],
@@ -227,6 +339,7 @@ def _markdown(
     run_episodes: int | None = None,
     settings: list[dict] | None = None,
     skipped_lines: list[int] | None = None,
+    paired_entries: list[dict] | None = None,
 ) -> str:
     rows = summary["rows"]
     lines = ["# Benchmark summary", ""]
@@ -283,6 +396,7 @@ def _markdown(
         fm = ", ".join(f"{k} {v}" for k, v in r["failure_modes"].items()) or "–"
         mr = "–" if r["mean_reward"] is None else f"{r['mean_reward']:+.3f}"
         lines.append(f"| {r['tree']} | {r['heap_size']} | {' | '.join(cells)} | {mr} | {fm} |")
+    lines += _paired_markdown(paired_entries or [])
     if errors:
         lines += ["", "## Episodes that raised", ""]
         for e in errors:
@@ -447,6 +561,7 @@ def write_report(
     memory = worker_memory(results)
     sp = speed(good)
     settings = tree_settings(good)
+    pairs = paired(good)
     doc = {
         "episodes": summary["episodes"],
         "trees": settings,
@@ -457,10 +572,11 @@ def write_report(
         "workers": workers,
         "skipped_lines": list(skipped_lines or []),
         "rows": summary["rows"],
+        "paired": pairs,
     }
     (out_dir / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     md = out_dir / "summary.md"
-    text = _markdown(summary, errors, wall_s, workers, run_episodes, settings, skipped_lines)
+    text = _markdown(summary, errors, wall_s, workers, run_episodes, settings, skipped_lines, pairs)
     if memory:
         lines = [
             f"- worker {w}: {m['first']:.0f} MB -> {m['last']:.0f} MB, {m['episodes']} episodes"
@@ -491,8 +607,6 @@ def rebuild_report(out_dir: Path, skip_corrupt: bool = False) -> Path:
 
     path = Path(out_dir) / RESULTS
     if not path.exists():
-        from bt_search.errors import UsageError
-
         raise UsageError(f"{path}: no such file (run `bt-search bench ... --out {out_dir}` first)")
     scan = scan_results(path)
     if scan.corrupt and not skip_corrupt:
