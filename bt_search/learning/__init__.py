@@ -8,7 +8,8 @@ One module per model family, each with the same three functions::
 
 - ``segmentation``: data ``segmentation``, model ``segmenter``;
 - ``recognition``: data ``recognition``, model ``recognizer``;
-- ``grasps``: data ``grasps``, models ``gqcnn-pj`` and ``gqcnn-suction``.
+- ``grasps``: data ``grasps``, models ``gqcnn-pj`` and ``gqcnn-suction``;
+- ``occupancy``: data ``occupancy``, model ``occupancy`` (where the hidden target lies).
 
 Data always come from the pybullet backend with its sensor model on, seeded, from the
 object set's training split (``objects``: ``bt-search data --objects``; default the convex
@@ -30,12 +31,14 @@ DATASETS = {
     "segmentation": "bt_search.learning.segmentation",
     "recognition": "bt_search.learning.recognition",
     "grasps": "bt_search.learning.grasps",
+    "occupancy": "bt_search.learning.occupancy",
 }
 MODELS = {
     "segmenter": "bt_search.learning.segmentation",
     "recognizer": "bt_search.learning.recognition",
     "gqcnn-pj": "bt_search.learning.grasps",
     "gqcnn-suction": "bt_search.learning.grasps",
+    "occupancy": "bt_search.learning.occupancy",
 }
 
 

@@ -12,6 +12,9 @@ target_id      int | None                             recognize_target
 priority       tuple[int, ...] object ids             rank_objects
 action         Action | None                          plan_grasp, plan_push, human_select
 result         backends.base.ActionResult | None      execute
+occupancy      bt_search.run.perception.Occupancy-    predict_occupancy (absent until it
+               Estimate (the target's predicted       runs: a stale one names an earlier
+               amodal silhouette, one look)           ``observation``)
 =============  =====================================  ===================================
 """
 
@@ -20,9 +23,19 @@ from bt_search.leaves import (
     execution,
     grasping,
     human,
+    occupancy,
     perception,
     pushing,
     ranking,
 )
 
-__all__ = ["conditions", "execution", "grasping", "human", "perception", "pushing", "ranking"]
+__all__ = [
+    "conditions",
+    "execution",
+    "grasping",
+    "human",
+    "occupancy",
+    "perception",
+    "pushing",
+    "ranking",
+]

@@ -11,7 +11,20 @@ from bt_search.language.leaf import Leaf
 
 Status = py_trees.common.Status
 
-ORDERS = ("random", "largest_first", "smallest_first", "highest_first", "occluders_first")
+ORDERS = (
+    "random",
+    "largest_first",
+    "smallest_first",
+    "highest_first",
+    "occluders_first",
+    "occupancy",
+)
+
+
+def occupancy_scores(masks: list, distribution: np.ndarray) -> dict[int, float]:
+    """The predicted target mass each mask covers: {object id: sum of ``distribution``
+    ((H,W), the occupancy network's) over the mask's pixels}."""
+    return {m.id: float(distribution[m.mask].sum()) for m in masks}
 
 
 def occluder_scores(
@@ -43,8 +56,11 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
     visible area, largest first; ``smallest_first`` the reverse; ``highest_first`` by the
     height of the object's top (nearest to the camera first); ``occluders_first`` puts the
     objects seen lying on the visible target first (most contact first), then the rest
-    largest first (all largest first while the target is hidden). ``target_first`` puts
-    the recognised target at the head (Preempted Random, Largest-First).
+    largest first (all largest first while the target is hidden); ``occupancy`` by the
+    predicted target mass each object's visible mask covers (``predict_occupancy``'s
+    distribution, most first, ties by area: X-Ray's removal order), predicting it here
+    if no ``predict_occupancy`` ran on this look. ``target_first`` puts the recognised
+    target at the head (Preempted Random, Largest-First).
     SUCCESS: ``priority`` holds the ids. FAILURE: no object is visible.
     """
 
@@ -54,7 +70,7 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
         ),
         Arg("target_first", bool, True, "put the recognised target first"),
     )
-    READS = ("episode", "observation", "masks", "target_id")
+    READS = ("episode", "observation", "masks", "target_id", "occupancy")
     WRITES = ("priority",)
     FAILURE_MODE = "no_action"
 
@@ -75,6 +91,9 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
         elif order == "highest_first":  # nearest depth on the mask
             depth = self.bb.observation.depth
             masks.sort(key=lambda m: (float(np.min(depth[m.mask])), m.id))
+        elif order == "occupancy":
+            mass = occupancy_scores(masks, self._occupancy().distribution)
+            masks.sort(key=lambda m: (-mass[m.id], -m.area, m.id))
         else:  # occluders_first
             target_mask = next((m.mask for m in masks if m.id == self.bb.target_id), None)
             scores = {}
@@ -91,3 +110,18 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
             f"[{i}]" if i == target else str(i) for i in ids
         )
         return Status.SUCCESS
+
+    def _occupancy(self):
+        """This look's occupancy estimate: ``predict_occupancy``'s, or made here."""
+        obs = self.bb.observation
+        if self.bb.exists("occupancy"):
+            est = self.bb.occupancy
+            if est is not None and est.observation is obs:
+                return est
+        service = self.services.get("perception")
+        if service is None:
+            from bt_search.run.perception import Perception
+
+            service = self.services["perception"] = Perception()
+        with self.bb.episode.timed("perception"):
+            return service.occupancy(obs)

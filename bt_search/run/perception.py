@@ -1,4 +1,4 @@
-"""The perception service the leaves share: segmentation and target recognition.
+"""The perception service the leaves share: segmentation, target recognition, occupancy.
 
 ``Perception`` is handed to every leaf by ``tree.setup(perception=...)`` (the episode
 runner makes one if none is given). It runs the image-only methods on an observation and
@@ -7,10 +7,18 @@ checkpoints (``models/``) unless told otherwise. A missing or corrupt checkpoint
 :class:`~bt_search.errors.SearchError` naming the file. The method ``given`` takes the
 simulator's visible masks and target id that an ablation run puts in
 ``Observation.given`` in place of the learned models (docs/perception.md, Ablation stages).
+
+Occupancy (:meth:`Perception.occupancy`, docs/perception.md, Occupancy) predicts where
+the target's whole silhouette lies from the depth image and a descriptor of the target's
+shape: from its reference views where the observation has them (image-only perception, a
+robot), else from the target's mesh in the ground truth (the paper's simulation). It never
+reads the target's pose or any mask of it, so ground-truth runs predict from the images
+as image-only runs do.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +62,29 @@ def resolve_recognize(method: str, obs: Observation) -> str:
     return method
 
 
+_NO_TARGET_SHAPE = (
+    "occupancy needs the target's shape: its reference images (the simulated bin makes them "
+    "with --perception image; on a robot give --target-images DIR) or the simulator's ground "
+    "truth naming the target"
+)
+
+
+@dataclass(frozen=True)
+class OccupancyEstimate:
+    """Where the target's amodal silhouette lies, predicted for one look: the blackboard
+    key ``occupancy`` (written by ``predict_occupancy``).
+
+    ``distribution`` (H,W) float64, sums to 1 (zero outside the bin); ``descriptor`` the
+    target descriptor it was predicted with and ``source`` where that came from
+    (``views`` or ``mesh``); ``observation`` the look it belongs to (a later look makes it
+    stale: compare with ``is``)."""
+
+    observation: Observation = field(repr=False, compare=False)
+    distribution: np.ndarray = field(repr=False, compare=False)
+    descriptor: np.ndarray = field(repr=False, compare=False)
+    source: str = "views"
+
+
 _LOADED: dict[tuple[str, str], object] = {}
 """(kind, checkpoint path) -> loaded model: a process loads each checkpoint once."""
 
@@ -68,6 +99,8 @@ class Perception:
         self.checkpoints = dict(checkpoints or {})
         self._obs: Observation | None = None
         self._masks: dict[tuple, tuple[ObjectMask, ...]] = {}
+        self._occupancy: OccupancyEstimate | None = None
+        self._descriptor: tuple[object, np.ndarray, str] | None = None  # (its key, it, source)
 
     def _model(self, kind: str, loader):
         from primitives.learned.checkpoint import CheckpointError, default_path
@@ -140,3 +173,54 @@ class Perception:
                 float(s) for s in model.scores(obs.rgb, [m.mask for m in masks], obs.target_views)
             ]
         raise SearchError(f"unknown recognize_target method {method!r}")
+
+    def target_descriptor(self, obs: Observation) -> tuple[np.ndarray, str]:
+        """The occupancy network's target descriptor and its source (``views``: the
+        reference views' masks; ``mesh``: the ground truth's mesh of the target, which
+        is shape, not pose), computed once per set of views or target mesh; SearchError
+        if the observation has neither."""
+        from primitives.learned import occupancy as occ
+
+        if obs.target_views:
+            key: object = ("views", obs.target_views)
+        elif obs.ground_truth is not None and obs.ground_truth.target_id is not None:
+            mesh = obs.ground_truth.by_id(obs.ground_truth.target_id).mesh
+            key = ("mesh", mesh.key, obs.K.tobytes(), obs.T_world_camera.tobytes())
+        else:
+            raise SearchError(_NO_TARGET_SHAPE)
+        cached = self._descriptor
+        if cached is not None and _same_key(cached[0], key):
+            return cached[1], cached[2]
+        if key[0] == "views":
+            d = occ.descriptor_from_views(obs.target_views, obs.K, obs.T_world_camera, obs.bin)
+        else:
+            d = occ.descriptor_from_mesh(
+                mesh.vertices, mesh.faces, obs.K, obs.T_world_camera, obs.bin, obs.depth.shape
+            )
+        self._descriptor = (key, d, key[0])
+        return d, key[0]
+
+    def occupancy(self, obs: Observation) -> OccupancyEstimate:
+        """Where the target's amodal silhouette lies in this look (memoised per
+        observation): the occupancy network (``models/occupancy.pt``) on the depth image
+        and :meth:`target_descriptor`."""
+        est = self._occupancy
+        if est is not None and est.observation is obs:
+            return est
+        from primitives.learned.occupancy import load_occupancy
+
+        descriptor, source = self.target_descriptor(obs)
+        model = self._model("occupancy", load_occupancy)
+        dist = model.predict(obs.depth, obs.K, obs.T_world_camera, obs.bin, descriptor)
+        self._occupancy = OccupancyEstimate(obs, dist, descriptor, source)
+        return self._occupancy
+
+
+def _same_key(a: tuple, b: tuple) -> bool:
+    """Whether two descriptor keys name the same target: the same views (by identity: an
+    episode shows the same tuple at every look) or the same mesh seen by the same camera."""
+    if a[0] != b[0]:
+        return False
+    if a[0] == "views":
+        return a[1] is b[1]
+    return a == b

@@ -19,13 +19,19 @@ from typing import Any
 FORMAT = "bt_search-model"
 VERSION = 1
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
-KINDS = ("segmenter", "recognizer", "gqcnn-pj", "gqcnn-suction")
+KINDS = ("segmenter", "recognizer", "gqcnn-pj", "gqcnn-suction", "occupancy")
 FILES = {
     "segmenter": "segmenter.pt",
     "recognizer": "recognizer.pt",
     "gqcnn-pj": "gqcnn_pj.pt",
     "gqcnn-suction": "gqcnn_suction.pt",
+    "occupancy": "occupancy.pt",
 }
+RECORDED_WHEN_PRESENT = ("occupancy")
+"""Kinds :func:`digests` names only where their checkpoint exists: models added after
+results were first recorded (an image-only record names its checkpoints, and a bench
+resume compares those names), so records made before them keep matching while the
+model is not shipped."""
 
 
 class CheckpointError(Exception):
@@ -45,12 +51,15 @@ def default_path(kind: str) -> Path:
 
 def digests() -> dict[str, str | None]:
     """sha256 (first 16 hex digits) of each default checkpoint file, None where missing:
-    what a result made with the learned pipeline records of its models."""
+    what a result made with the learned pipeline records of its models. The kinds of
+    :data:`RECORDED_WHEN_PRESENT` appear only where their file exists."""
     import hashlib
 
     out: dict[str, str | None] = {}
     for kind in KINDS:
         path = default_path(kind)
+        if not path.exists() and kind in RECORDED_WHEN_PRESENT:
+            continue
         out[kind] = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.exists() else None
     return out
 
