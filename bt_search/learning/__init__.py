@@ -9,7 +9,8 @@ One module per model family, each with the same three functions::
 - ``segmentation``: data ``segmentation``, model ``segmenter``;
 - ``recognition``: data ``recognition``, model ``recognizer``;
 - ``grasps``: data ``grasps``, models ``gqcnn-pj`` and ``gqcnn-suction``;
-- ``occupancy``: data ``occupancy``, model ``occupancy`` (where the hidden target lies).
+- ``occupancy``: data ``occupancy``, model ``occupancy`` (where the hidden target lies);
+- ``selector``: data ``selector`` (episodes' candidate actions), model ``selector``.
 
 Data always come from the pybullet backend with its sensor model on, seeded, from the
 object set's training split (``objects``: ``bt-search data --objects``; default the convex
@@ -32,6 +33,7 @@ DATASETS = {
     "recognition": "bt_search.learning.recognition",
     "grasps": "bt_search.learning.grasps",
     "occupancy": "bt_search.learning.occupancy",
+    "selector": "bt_search.learning.selector",
 }
 MODELS = {
     "segmenter": "bt_search.learning.segmentation",
@@ -39,6 +41,7 @@ MODELS = {
     "gqcnn-pj": "bt_search.learning.grasps",
     "gqcnn-suction": "bt_search.learning.grasps",
     "occupancy": "bt_search.learning.occupancy",
+    "selector": "bt_search.learning.selector",
 }
 
 

@@ -27,6 +27,7 @@ from bt_search.leaves import (
     perception,
     pushing,
     ranking,
+    selector,
 )
 
 __all__ = [
@@ -38,4 +39,5 @@ __all__ = [
     "perception",
     "pushing",
     "ranking",
+    "selector",
 ]

@@ -19,15 +19,16 @@ from typing import Any
 FORMAT = "bt_search-model"
 VERSION = 1
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
-KINDS = ("segmenter", "recognizer", "gqcnn-pj", "gqcnn-suction", "occupancy")
+KINDS = ("segmenter", "recognizer", "gqcnn-pj", "gqcnn-suction", "occupancy", "selector")
 FILES = {
     "segmenter": "segmenter.pt",
     "recognizer": "recognizer.pt",
     "gqcnn-pj": "gqcnn_pj.pt",
     "gqcnn-suction": "gqcnn_suction.pt",
     "occupancy": "occupancy.pt",
+    "selector": "selector.pt",
 }
-RECORDED_WHEN_PRESENT = ("occupancy")
+RECORDED_WHEN_PRESENT = ("occupancy", "selector")
 """Kinds :func:`digests` names only where their checkpoint exists: models added after
 results were first recorded (an image-only record names its checkpoints, and a bench
 resume compares those names), so records made before them keep matching while the

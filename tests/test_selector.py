@@ -1,0 +1,274 @@
+"""The learned action selector (issue 22 §2): ``choose_action`` scores every candidate of a
+timestep with a model and performs the best. Its features never read the simulator's
+hidden truth (the accessors raise while they are computed), its candidates are the trees'
+own plans (the paper's rule over them is Largest-First + Pushing, step for step), a real
+episode of trees/learned.yaml ends normally, the data set holds what the module doc says,
+the choice follows the model's weights, and a missing checkpoint is one line, exit 2.
+A tiny model trained here on 2 convex heaps stands in for models/selector.pt."""
+
+from __future__ import annotations
+
+# first: importing primitives pins the CPU kernels before numpy loads
+import primitives  # noqa: F401
+
+# isort: split
+
+import json
+from pathlib import Path
+
+import numpy as np
+import py_trees
+import pytest
+from conftest import TREES, tick
+
+from bt_search.cli import main
+from bt_search.language.loader import load_tree
+from bt_search.language.registry import get_leaf
+from bt_search.learning import selector as learn
+from bt_search.leaves import selector as leaf_module
+from bt_search.leaves.selector import FEATURES
+from bt_search.run.episode import run_episode
+from bt_search.run.state import FAILURE_MODES
+from primitives.types import GroundTruth, ObjectMask, ObjectState
+
+torch = pytest.importorskip("torch")
+
+S = py_trees.common.Status
+BB = py_trees.blackboard.Blackboard
+TREE = TREES / "learned.yaml"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    """Two logged episodes on training-split convex heaps of 5 or 6 objects."""
+    out = tmp_path_factory.mktemp("selector") / "data"
+    summary = learn.make_data(out, 2, 0, "train", objects="convex", sizes=(5, 6))
+    assert summary["episodes"] == 2 and summary["decisions"] >= 2
+    return out
+
+
+@pytest.fixture(scope="module")
+def checkpoint(data) -> Path:
+    out = data.parent / "selector.pt"
+    metrics = learn.train("selector", data, out, 1, "cpu", 0)
+    assert metrics["transitions"] >= 2 and out.exists()
+    return out
+
+
+def test_the_data_hold_the_documented_fields(data):
+    meta = json.loads((data / "meta.json").read_text())
+    assert meta["kind"] == "selector" and meta["split"] == "train"
+    assert meta["features"] == list(FEATURES) and meta["object_set"]["name"] == "convex"
+    episodes = [json.loads(line) for line in (data / "episodes.jsonl").read_text().splitlines()]
+    assert len(episodes) == 2
+    for e in episodes:
+        assert {"episode", "heap_seed", "heap_size", "behaviour", "epsilon", "success"} <= set(e)
+        assert {"n_actions", "failure_mode", "actions", "decisions"} <= set(e)
+        assert e["success"] or e["failure_mode"] in FAILURE_MODES
+    a = np.load(data / "shard_000.npz")
+    rows, decs = len(a["cand_decision"]), len(a["dec_id"])
+    assert a["features"].shape == (rows, len(FEATURES)) and np.isfinite(a["features"]).all()
+    for k in ("cand_primitive", "cand_object", "cand_quality", "cand_invalid"):
+        assert a[k].shape == (rows,), k
+    for k in ("dec_episode", "dec_step", "dec_chosen", "dec_executed", "dec_reward", "dec_v"):
+        assert a[k].shape == (decs,), k
+    assert set(a["cand_decision"]) == set(a["dec_id"]) == set(range(decs))
+    exe = a["dec_executed"]
+    # every executed action is one step of its episode, with the step's reward R_t
+    assert exe.sum() == sum(e["n_actions"] for e in episodes) == a["ep_actions"].sum()
+    assert np.isfinite(a["dec_reward"][exe]).all() and np.isnan(a["dec_reward"][~exe]).all()
+    assert (a["dec_chosen"][exe] >= 0).all() and (a["dec_outcome"][exe] >= 0).all()
+    # the rewards of an episode sum to its final v (1 on success) minus v_0
+    for i, e in enumerate(episodes):
+        mine = exe & (a["dec_episode"] == i)
+        v0 = a["dec_v"][mine][np.argmin(a["dec_step"][mine])]
+        assert a["dec_reward"][mine].sum() == pytest.approx(float(e["success"]) - v0, abs=1e-4)
+        assert a["dec_last"][mine].sum() == 1
+
+
+def test_the_data_are_a_function_of_the_seed(data, tmp_path):
+    again = tmp_path / "again"
+    learn.make_data(again, 2, 0, "train", objects="convex", sizes=(5, 6))
+    a, b = np.load(data / "shard_000.npz"), np.load(again / "shard_000.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for k in a.files:
+        assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+
+
+@pytest.fixture()
+def guarded(monkeypatch):
+    """Reading hidden truth raises while it is on: every object's pose and amodal mask,
+    the ground truth's target id. ``visible`` (a set of ids) lets the poses of those
+    objects be read (the mesh planner plans a visible object's grasps at its pose)."""
+    state = {"on": False, "visible": set(), "features": 0, "ticks": 0}
+
+    def get_pose(self):
+        if state["on"] and self.id not in state["visible"]:
+            raise AssertionError(f"the selector read the pose of object {self.id}")
+        return self.__dict__["pose"]
+
+    def set_pose(self, value):
+        self.__dict__["pose"] = value
+
+    def get_amodal(self):
+        if state["on"]:
+            raise AssertionError(f"the selector read the amodal mask of object {self.id}")
+        if "amodal" not in self.__dict__:
+            self.__dict__["amodal"] = self.silhouette()
+        return self.__dict__["amodal"]
+
+    def get_target(self):
+        if state["on"]:
+            raise AssertionError("the selector read the ground truth's target id")
+        return self.__dict__["target_id"]
+
+    def set_target(self, value):
+        self.__dict__["target_id"] = value
+
+    monkeypatch.setattr(ObjectState, "pose", property(get_pose, set_pose), raising=False)
+    monkeypatch.setattr(ObjectState, "amodal", property(get_amodal))
+    monkeypatch.setattr(GroundTruth, "target_id", property(get_target, set_target), raising=False)
+
+    features = leaf_module.candidate_features
+
+    def guarded_features(*args, **kwargs):
+        visible, state["visible"] = state["visible"], set()  # features: no pose at all
+        state["features"] += 1
+        try:
+            return features(*args, **kwargs)
+        finally:
+            state["visible"] = visible
+
+    monkeypatch.setattr(leaf_module, "candidate_features", guarded_features)
+    cls = get_leaf("choose_action")
+    update = cls.update
+
+    def guarded_update(self):
+        state["on"], state["ticks"] = True, state["ticks"] + 1
+        state["visible"] = {m.id for m in self.bb.masks}
+        try:
+            return update(self)
+        finally:
+            state["on"], state["visible"] = False, set()
+
+    monkeypatch.setattr(cls, "update", guarded_update)
+    return state
+
+
+def test_the_guard_raises(guarded, convex_backend):
+    """The guard can fail: with it on, a pose, an amodal mask and the target id raise."""
+    b = convex_backend
+    b.generate_heap(5, 11)
+    gt = b.observe().ground_truth
+    o = gt.objects[0]
+    assert o.pose.shape == (4, 4) and gt.target_id is not None
+    guarded["on"] = True
+    for read, what in ((lambda: o.pose, "pose"), (lambda: o.amodal, "amodal")):
+        with pytest.raises(AssertionError, match=what):
+            read()
+    with pytest.raises(AssertionError, match="target id"):
+        _ = gt.target_id
+    guarded["on"] = False
+
+
+def test_a_ground_truth_episode_never_reads_hidden_truth(
+    guarded, convex_backend, checkpoint, planner
+):
+    """trees/learned.yaml with ground truth on a heap whose target starts mostly hidden: the
+    features are computed with every pose, amodal mask and the true target id raising (the
+    leaf's planning may read only the visible objects' poses), and the episode ends with
+    success or a known failure mode."""
+    b = convex_backend
+    heap = b.generate_heap(8, 4)
+    assert heap.visible_fraction[heap.target] < 0.5
+    tree = load_tree(TREE, {"model": str(checkpoint)})
+    result = run_episode(tree, b, heap, 4, planner=planner)
+    assert guarded["ticks"] >= 1 and guarded["features"] >= 1
+    assert result.n_actions >= 1
+    assert result.success or result.failure_mode in FAILURE_MODES, result.failure_message
+
+
+def test_the_papers_rule_over_the_candidates_is_largest_first_push(convex_backend, planner):
+    """The candidates are the trees' own plans: ranked by the paper's rule (the data's
+    ``largest_first_push`` behaviour) they give trees/largest_first_push.yaml's episode,
+    action for action."""
+    b = convex_backend
+    heap = b.generate_heap(8, 2)
+    chooser = learn.RuleChooser("largest_first_push", np.random.default_rng(0))
+    ours = run_episode(load_tree(TREE), b, heap, 2, planner, services={"action_chooser": chooser})
+    paper = run_episode(load_tree(TREES / "largest_first_push.yaml"), b, heap, 2, planner)
+    assert [(s.primitive, s.object, s.outcome) for s in ours.steps] == [
+        (s.primitive, s.object, s.outcome) for s in paper.steps
+    ]
+    assert ours.success == paper.success and ours.n_actions >= 1
+
+
+def _area_model(path: Path, sign: float) -> Path:
+    """A fixed tiny selector whose Q grows with the candidate's visible area (sign +1) or
+    falls with it (-1): one hidden unit reading ``area``."""
+    from primitives.learned.checkpoint import save
+    from primitives.learned.selector import make_network
+
+    net = make_network(len(FEATURES), (1,))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.zero_()
+        net.mlp[0].weight[0, FEATURES.index("area")] = 1.0
+        net.mlp[2].weight[0, 0] = sign
+    config = {"n_features": len(FEATURES), "hidden": [1], "features": list(FEATURES)}
+    return save(path, "selector", config, net.state_dict(), {"command": "test"})
+
+
+def test_the_choice_follows_the_models_weights(convex_backend, planner, episode_state, tmp_path):
+    """The leaf takes the candidate its model ranks first: with Q rising with area, an
+    action on the largest visible object; with Q falling, one on the smallest."""
+    b = convex_backend
+    b.generate_heap(6, 3)
+    obs = b.observe()
+    masks = tuple(
+        m
+        for m in (ObjectMask.from_mask(o.id, o.modal) for o in obs.ground_truth.objects)
+        if m.area >= 30
+    )
+    areas = {m.id: m.area for m in masks}
+    assert len(set(areas.values())) == len(areas) >= 3
+    chosen = {}
+    for sign, name in ((1.0, "largest"), (-1.0, "smallest")):
+        BB.set("/observation", obs)
+        BB.set("/masks", masks)
+        BB.set("/target_id", None)
+        leaf = get_leaf("choose_action")(model=str(_area_model(tmp_path / f"{name}.pt", sign)))
+        leaf.setup(backend=b, planner=planner)
+        assert tick(leaf) == S.SUCCESS, leaf.feedback_message
+        chosen[name] = BB.get("/action").object_id
+    assert chosen["largest"] == max(areas, key=areas.get)
+    assert chosen["smallest"] == min(areas, key=areas.get)
+
+
+@pytest.mark.parametrize("what", ["missing", "corrupt"])
+def test_a_missing_or_corrupt_checkpoint_is_one_line_exit_2(what, tmp_path, capsys):
+    path = tmp_path / "selector.pt"
+    if what == "corrupt":
+        path.write_bytes(b"not a checkpoint")
+    args = ["run", str(TREE), "--heap-size", "4", "--seed", "1", "--objects", "convex"]
+    assert main([*args, "--set", f"model={path}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(path) in err
+    assert ("no such model checkpoint" if what == "missing" else "not a readable") in err
+
+
+def test_eval_compares_with_largest_first_push_on_the_same_heaps(checkpoint):
+    m = learn.evaluate("selector", 1, 7, checkpoint, objects="convex", heap_size=5)
+    assert m["split"] == "test" and m["learned"]["heaps"] == m["largest_first_push"]["heaps"] == 1
+    p = m["paired"]
+    assert p["both_solved"] + p["only_learned"] + p["only_baseline"] <= 1
+    assert 0.0 <= p["mcnemar_p"] <= 1.0
+    assert m["leaf_seconds_per_timestep"] is None or m["leaf_seconds_per_timestep"] > 0
