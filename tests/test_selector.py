@@ -272,3 +272,19 @@ def test_eval_compares_with_largest_first_push_on_the_same_heaps(checkpoint):
     assert p["both_solved"] + p["only_learned"] + p["only_baseline"] <= 1
     assert 0.0 <= p["mcnemar_p"] <= 1.0
     assert m["leaf_seconds_per_timestep"] is None or m["leaf_seconds_per_timestep"] > 0
+
+
+def test_selector_only_options_are_refused_elsewhere(tmp_path, capsys):
+    from bt_search.cli import main
+
+    argv = ["data", "segmentation", "--count", "1", "--out", str(tmp_path / "d")]
+    assert main([*argv, "--behaviour", "random"]) == 2
+    assert "--behaviour is for selector data" in capsys.readouterr().err
+    assert main([*argv, "--perception", "image"]) == 2
+    assert "--perception is for selector data" in capsys.readouterr().err
+    argv = ["data", "selector", "--count", "1", "--out", str(tmp_path / "s")]
+    assert main([*argv, "--model", str(tmp_path / "none.pt")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+    assert main(["eval", "segmenter", "--perception", "image"]) == 2
+    assert "--perception is for the selector" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists() and not (tmp_path / "s").exists()

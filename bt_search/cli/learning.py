@@ -1,12 +1,13 @@
 """``bt-search data``, ``train`` and ``eval``: the learned models' data, training, evaluation.
 
-bt-search data {segmentation,recognition,grasps} --count N --seed S --out DIR [--split SPLIT]
+bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --seed S --out DIR [--split SPLIT]
                [--objects SET] [--masks true|learned (grasps)] [--from-policy (grasps)]
-bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction} --data DIR [--data DIR (GQ-CNNs)]
+               [--behaviour B] [--model FILE] [--perception P] (selector)
+bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR [--data DIR]
                 --out FILE
                 [--epochs E] [--device cpu|cuda] [--seed S]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true]
-bt-search eval {segmenter,recognizer,gqcnn-pj,gqcnn-suction} [--count N] [--seed S]
+bt-search eval {segmenter,...,occupancy,selector} [--count N] [--seed S]
                [--checkpoint FILE] [--objects SET] [--json]
 
 ``data`` and ``eval`` draw their scenes from the convex set unless told otherwise: the set
@@ -55,6 +56,12 @@ def cmd_data(args: argparse.Namespace) -> int:
     backend = make_backend("pybullet", **with_objects({}, args.objects or MODELS_OBJECT_SET))
     objects = backend.object_set
     backend.close()
+    selector_only = {"--behaviour": args.behaviour, "--model": args.model}
+    if args.kind != "selector":
+        given = [k for k, v in selector_only.items() if v is not None]
+        if given or args.perception != "ground_truth":
+            flag = given[0] if given else "--perception"
+            raise UsageError(f"data {args.kind}: {flag} is for selector data")
     if args.from_policy and args.kind != "grasps":
         raise UsageError(f"data {args.kind}: --from-policy is for grasps data")
     if args.from_policy and args.masks == "true":
@@ -62,6 +69,14 @@ def cmd_data(args: argparse.Namespace) -> int:
     extra = {} if args.masks is None else {"masks": args.masks}
     if args.from_policy:
         extra["from_policy"] = True
+    if args.kind == "selector":
+        if args.model is not None and not Path(args.model).is_file():
+            raise UsageError(f"--model {args.model}: no such checkpoint")
+        if args.model is not None and args.behaviour not in (None, "model"):
+            raise UsageError(f"--model is for --behaviour model, not {args.behaviour}")
+        extra["behaviour"] = args.behaviour or ("model" if args.model else "mixed")
+        extra["model"] = Path(args.model) if args.model else None
+        extra["perception"] = args.perception
     summary = dataset_module(args.kind).make_data(
         out, args.count, args.seed, args.split, objects=objects, **extra
     )
@@ -81,10 +96,10 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"train {args.model}: --{' and --'.join(missing)} required (or --calibrate FILE)"
         )
 
-    if len(args.data) > 1 and args.model not in ("gqcnn-pj", "gqcnn-suction"):
+    if len(args.data) > 1 and args.model not in ("gqcnn-pj", "gqcnn-suction", "selector"):
         raise UsageError(
             f"train {args.model}: one --data (several are for the GQ-CNNs: a sampled set "
-            "and one mined with --from-policy)"
+            "and one mined with --from-policy; and for the selector: rounds of its data)"
         )
     data = [Path(d) for d in args.data] if len(args.data) > 1 else Path(args.data[0])
     unpin_torch_for_training()  # before torch loads: training runs this CPU's fast kernels
@@ -126,8 +141,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
         objects = trained_on(load(ckpt or default_path(args.model), args.model)["meta"])
     # the set, opened (and checked: a bad or missing one is one line) before any scene
     make_backend("pybullet", **with_objects({}, objects)).close()
+    extra = {}
+    if args.perception != "ground_truth":
+        if args.model != "selector":
+            raise UsageError(f"eval {args.model}: --perception is for the selector")
+        extra["perception"] = args.perception
     metrics = model_module(args.model).evaluate(
-        args.model, args.count, args.seed, ckpt, objects=objects
+        args.model, args.count, args.seed, ckpt, objects=objects, **extra
     )
     if args.json:
         print(json.dumps(metrics))
@@ -167,6 +187,21 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         "BT_SEARCH_MODELS or models/ holds; their best-scored ones, CEM included) on the "
         "learned segmenter's masks, labelled on the meshes: hard examples to train on "
         "beside a sampled set",
+    )
+    d.add_argument(
+        "--behaviour",
+        choices=("mixed", "largest_first_push", "occluders_first", "random", "model"),
+        default=None,
+        help="selector: the behaviour policy of the logged episodes (default mixed; model: "
+        "epsilon-greedy on --model, a further round of fitted Q-iteration)",
+    )
+    d.add_argument("--model", metavar="FILE", help="selector: the checkpoint of --behaviour model")
+    d.add_argument(
+        "--perception",
+        choices=("ground_truth", "image"),
+        default="ground_truth",
+        help="selector: what the logged episodes see (the selector of image runs needs its "
+        "own data)",
     )
     add_objects_option(
         d,
@@ -214,6 +249,12 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         "the object set test scenes are drawn from (default: the set the checkpoint was "
         "trained on, as train records it; convex, the shipped models' set, for one that "
         "records none)",
+    )
+    e.add_argument(
+        "--perception",
+        choices=("ground_truth", "image"),
+        default="ground_truth",
+        help="selector: what the episodes of the evaluation see",
     )
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=_checkpoint_errors(cmd_eval))
