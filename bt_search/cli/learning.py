@@ -1,19 +1,18 @@
 """``bt-search data``, ``train`` and ``eval``: the learned models' data, training, evaluation.
 
-bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --seed S --out DIR [--split SPLIT]
-               [--objects SET] [--masks true|learned (grasps)] [--from-policy (grasps)]
+bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --seed S --out DIR
+               [--split SPLIT] [--objects SET] [--masks true|learned] [--from-policy] (grasps)
                [--behaviour B] [--model FILE] [--perception P] (selector)
-bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR [--data DIR]
-                --out FILE
-                [--epochs E] [--device cpu|cuda] [--seed S]
+bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR
+                [--data DIR (GQ-CNNs, selector)] --out FILE [--epochs E] [--device D] [--seed S]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true]
 bt-search eval {segmenter,...,occupancy,selector} [--count N] [--seed S]
                [--checkpoint FILE] [--objects SET] [--json]
 
-``data`` and ``eval`` draw their scenes from the convex set unless told otherwise: the set
-the shipped models were trained on (``eval``: the set the checkpoint's data were drawn
-from, which ``train`` records; convex for a checkpoint that records none), not the bin's
-concave default, until the models are retrained on it (issue 21).
+``data`` and ``eval`` draw their scenes from the concave set (the bin's default, which
+the shipped models were trained on) unless told otherwise (``eval``: the set the
+checkpoint's data were drawn from, which ``train`` records; convex for a checkpoint that
+records none, made before checkpoints recorded it).
 """
 
 from __future__ import annotations
@@ -205,9 +204,9 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
     )
     add_objects_option(
         d,
-        "the object set scenes are drawn from: convex (the default here: the set the "
-        "shipped models were trained on, until they are retrained on the concave one), "
-        "concave, or a folder of meshes, a mesh file or a manifest of your own",
+        "the object set scenes are drawn from: concave (the default, the set the "
+        "shipped models were trained on), convex, or a folder of meshes, a mesh file or a "
+        "manifest of your own",
     )
     d.set_defaults(func=_checkpoint_errors(cmd_data))
 
@@ -247,7 +246,7 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
     add_objects_option(
         e,
         "the object set test scenes are drawn from (default: the set the checkpoint was "
-        "trained on, as train records it; convex, the shipped models' set, for one that "
+        "trained on, as train records it; convex for one that "
         "records none)",
     )
     e.add_argument(

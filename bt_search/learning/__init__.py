@@ -13,7 +13,7 @@ One module per model family, each with the same three functions::
 - ``selector``: data ``selector`` (episodes' candidate actions), model ``selector``.
 
 Data always come from the pybullet backend with its sensor model on, seeded, from the
-object set's training split (``objects``: ``bt-search data --objects``; default the convex
+object set's training split (``objects``: ``bt-search data --objects``; default the concave
 set, :data:`~bt_search.learning.data.MODELS_OBJECT_SET`, which the shipped models were
 trained on, not the bin's concave default, until they are retrained on it: issue 21);
 ``train`` records the data's set in the checkpoint (and the GQ-CNNs' rollout calibration

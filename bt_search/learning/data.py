@@ -20,12 +20,15 @@ from primitives.determinism import environment
 META = "meta.json"
 SCENE_SIZES = (4, 20)
 """Objects per heap of a training or evaluation scene (inclusive range)."""
-MODELS_OBJECT_SET = "convex"
+MODELS_OBJECT_SET = "concave"
 """The object set the shipped models (``models/*.pt``) were trained on, and so the set the
-learning commands draw their scenes from when nothing names another: ``bt-search data``
-without ``--objects``, ``eval`` of a checkpoint that records no set (every shipped one).
-The simulated bin's own default is the concave set; this one follows it once the models
-are retrained on that set (issue 21)."""
+learning commands draw their scenes from when nothing names another (``bt-search data``
+without ``--objects``): the simulated bin's default, the concave set (issue 21 retrained
+every model on it)."""
+LEGACY_OBJECT_SET = "convex"
+"""The set of a checkpoint or data set that records none: those made before they recorded
+their set were all drawn from the convex set (the models shipped until issue 21, kept in
+``results/image_pipeline/models``)."""
 
 
 def scene_backend(split: str, **options):
@@ -90,7 +93,7 @@ def drawn_from(meta: dict) -> dict:
     ``{"name": "convex"}`` for a data set made before data sets recorded it (they were all
     drawn from the convex set)."""
     stamp = meta.get("object_set")
-    return stamp if isinstance(stamp, dict) and stamp.get("name") else {"name": "convex"}
+    return stamp if isinstance(stamp, dict) and stamp.get("name") else {"name": LEGACY_OBJECT_SET}
 
 
 def spec_of(stamp: dict) -> str:
@@ -102,10 +105,11 @@ def spec_of(stamp: dict) -> str:
 def trained_on(meta: dict) -> str:
     """:func:`spec_of` the object set a checkpoint's training data were drawn from
     (``meta["data"]["object_set"]``, which ``bt-search train`` records);
-    :data:`MODELS_OBJECT_SET` for a checkpoint that records none (every shipped one)."""
+    :data:`LEGACY_OBJECT_SET` for a checkpoint that records none (made before checkpoints
+    recorded it)."""
     stamp = (meta.get("data") or {}).get("object_set")
     if not isinstance(stamp, dict) or not stamp.get("name"):
-        return MODELS_OBJECT_SET
+        return LEGACY_OBJECT_SET
     return spec_of(stamp)
 
 

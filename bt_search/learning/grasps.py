@@ -373,7 +373,7 @@ def generate(
     policies: dict | None = None,
 ) -> dict[str, np.ndarray]:
     """Labelled samples of ``count`` seeded scenes of ``split`` (both kinds) of the object
-    set ``objects`` (default: convex), sampled in ``masks`` (:func:`sampling_masks`), or
+    set ``objects`` (default: concave), sampled in ``masks`` (:func:`sampling_masks`), or
     mined from ``policies`` (:func:`policy_samples`) when given; with
     ``on_shard(index, arrays)`` they are handed over every ``SHARD_SCENES`` scenes instead
     of returned."""
@@ -404,7 +404,7 @@ def make_data(
     from_policy: bool = False,
 ) -> dict:
     """``bt-search data grasps``: labelled crops of both kinds in shards under ``out``,
-    from heaps of the object set ``objects`` (an ``ObjectSet``; default: convex), sampled
+    from heaps of the object set ``objects`` (an ``ObjectSet``; default: concave), sampled
     in ``masks`` (``--masks``, :func:`sampling_masks`), or mined from the loop's own
     policies on the learned segmenter's masks (``--from-policy``, :func:`policy_samples`;
     the checkpoints' digests are recorded)."""

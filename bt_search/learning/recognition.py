@@ -120,7 +120,7 @@ def _view_arrays(views) -> tuple[np.ndarray, np.ndarray]:
 
 def make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dict:
     """Write a recognition data set of ``count`` heaps of the object set ``objects`` (an
-    ``ObjectSet``; default: convex) to ``out`` (see the module doc)."""
+    ``ObjectSet``; default: concave) to ``out`` (see the module doc)."""
     from backends.pybullet.views import render_target_views
     from backends.pybullet.world import World
 

@@ -43,7 +43,7 @@ def _scene_arrays(obs) -> tuple[np.ndarray, np.ndarray]:
 
 def make_data(out: Path, count: int, seed: int, split: str, objects=None) -> dict:
     """``bt-search data segmentation``: ``count`` scenes of the object set ``objects`` (an
-    ``ObjectSet``; default: convex): the network's input (from depth) and instance labels,
+    ``ObjectSet``; default: concave): the network's input (from depth) and instance labels,
     in shards under ``out``."""
     t0 = time.perf_counter()
     xs, ls = [], []
