@@ -98,11 +98,11 @@ def test_weights_that_do_not_fit_are_a_one_line_error(tmp_path, capsys):
 # -- the recognizer -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def scenes():
-    """Two image-only observations of different heaps (different targets) of the convex
+    """Two image-only observations of different heaps (different targets) of the concave
     set, which the shipped recognizer was trained on, and the masks of each one's visible
     objects."""
     out = []
-    with PybulletBackend(perception="image", target_views=5, object_set="convex") as b:
+    with PybulletBackend(perception="image", target_views=5, object_set="concave") as b:
         for seed in (3, 5):
             b.generate_heap(6, seed)
             obs = b.observe_with_truth()
@@ -113,19 +113,19 @@ def scenes():
 
 def test_the_view_rule_a_checkpoint_chose_is_the_one_applied(scenes, tmp_path):
     """A mask's score is the max or the mean of its pair scores over the views, as the
-    checkpoint says (the paper's max where it says nothing); the shipped one says mean."""
+    checkpoint says (the paper's max where it says nothing); the shipped one says max."""
     shipped = checkpoint.load(default_path("recognizer"), "recognizer")["meta"]["combine"]
-    assert load_recognizer(default_path("recognizer")).combine == shipped == "mean"
-    obs, masks = scenes[1]
+    assert load_recognizer(default_path("recognizer")).combine == shipped == "max"
     spread = 0.0
     for rule in ("max", "mean", None):
         # bias 0: the target's pair scores spread between 0.5 and 1 (views disagree)
         ckpt = _resave(tmp_path, "recognizer", f"{rule}.pt", combine=rule, logit_bias=0.0)
         model = load_recognizer(ckpt)
-        pair = model.pair_scores(obs.rgb, masks, obs.target_views)
-        want = pair.mean(axis=1) if rule == "mean" else pair.max(axis=1)
-        np.testing.assert_allclose(model.scores(obs.rgb, masks, obs.target_views), want)
-        spread = max(spread, float((pair.max(axis=1) - pair.mean(axis=1)).max()))
+        for obs, masks in scenes:
+            pair = model.pair_scores(obs.rgb, masks, obs.target_views)
+            want = pair.mean(axis=1) if rule == "mean" else pair.max(axis=1)
+            np.testing.assert_allclose(model.scores(obs.rgb, masks, obs.target_views), want)
+            spread = max(spread, float((pair.max(axis=1) - pair.mean(axis=1)).max()))
     assert spread > 0.05  # the two rules give other scores here
 
 
@@ -170,7 +170,7 @@ def test_a_checkpoint_given_to_perception_is_the_one_used(scenes, tmp_path):
     obs, masks = scenes[0]
     objs = tuple(ObjectMask.from_mask(i, m) for i, m in enumerate(masks))
     shipped = Perception().scores(obs, objs, "siamese")
-    other = _resave(tmp_path, "recognizer", "max.pt", combine="max")
+    other = _resave(tmp_path, "recognizer", "mean.pt", combine="mean")
     got = Perception(checkpoints={"recognizer": other}).scores(obs, objs, "siamese")
     assert got == load_recognizer(other).scores(obs.rgb, masks, obs.target_views)
     assert got != shipped

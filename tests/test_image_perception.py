@@ -111,8 +111,8 @@ def test_segmentation_data_are_seeded_and_train_writes_a_checkpoint(tmp_path, ca
     assert np.array_equal(za["x"], zb["x"]) and np.array_equal(za["labels"], zb["labels"])
     meta = json.loads((tmp_path / "a" / "meta.json").read_text())
     assert meta["split"] == "train" and meta["kind"] == "segmentation"
-    # without --objects: the set the shipped models were trained on, not the bin's default
-    assert meta["object_set"]["name"] == "convex"
+    # without --objects: the set the shipped models were trained on (the bin's default)
+    assert meta["object_set"]["name"] == "concave"
     capsys.readouterr()
     ckpt = tmp_path / "seg.pt"
     assert main(["train", "segmenter", "--data", str(tmp_path / "a"), "--epochs", "6",
@@ -166,7 +166,9 @@ def test_the_shipped_segmenter_beats_the_classical_baseline():
     from bt_search.learning.segmentation import evaluate
 
     m = evaluate("segmenter", 4, 2026, None)  # models/segmenter.pt on 4 test-split scenes
-    # of the set it was trained on: it records none, so the convex set's
-    assert m["split"] == "test" and m["scenes"] == 4 and m["objects"] == "convex"
+    # of the set it was trained on, which it records: the concave set
+    assert m["split"] == "test" and m["scenes"] == 4 and m["objects"] == "concave"
     assert m["ap50"] > m["baseline_ap50"] + 0.05
-    assert m["ap50"] >= 0.8
+    # 0.668 on 100 test scenes of the concave set (models/README.md; 0.954 on the convex
+    # set, where issue 12's 0.8 was set): nested, hollow and ringed objects split and merge
+    assert m["ap50"] >= 0.6
