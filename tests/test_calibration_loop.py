@@ -247,3 +247,70 @@ def test_train_takes_several_grasps_data_sets_of_one_object_set(tmp_path, capsys
     assert main(argv) == 2 and "one --data" in capsys.readouterr().err
     argv = ["data", "segmentation", "--count", "1", "--from-policy", "--out", str(tmp_path / "s")]
     assert main(argv) == 2 and "--from-policy is for grasps data" in capsys.readouterr().err
+
+
+def _episode_bench(tmp_path, split: str, digest: str, n: int = 400, perception: str = "image"):
+    """A hand-made bench of image-only episodes on a real heap file of ``split``: suction
+    steps whose lifts follow a known Platt map of the raw score."""
+    import gzip
+    import json as js
+
+    from primitives.learned.gqcnn.calibration import calibrated
+
+    heaps = tmp_path / f"heaps_{split}.jsonl.gz"
+    if not heaps.exists():
+        assert main(["heaps", "generate", "--size", "3", "--count", "1", "--seed", "1",
+                     "--split", split, "--out", str(heaps)]) == 0  # fmt: skip
+    rng = np.random.default_rng(0)
+    cal = gq.load_gqcnn(tmp_path / "gqcnn_suction.pt", "gqcnn-suction").calibration
+    steps = []
+    for _ in range(n):
+        p = float(rng.uniform(0.02, 0.98))
+        true_q = float(calibrated(np.array([p]), (2.0, -1.0))[0])
+        q = float(calibrated(np.array([p]), cal)[0])  # what the step records
+        lifted = bool(rng.random() < true_q)
+        steps.append({"primitive": "suction", "quality": round(q, 6),
+                      "outcome": "lifted" if lifted else "failed"})  # fmt: skip
+    rec = {"tree": "t", "tree_file": "t.yaml", "index": 0, "heap_file": str(heaps),
+           "steps": steps, "backend_options": {"perception": perception},
+           "models": {"gqcnn-suction": digest}}  # fmt: skip
+    run = tmp_path / f"run_{split}_{perception}_{digest[:4]}"
+    run.mkdir()
+    with gzip.open(run / "results.jsonl.gz", "wt") as f:
+        f.write(js.dumps(rec) + "\n")
+    return run
+
+
+def test_calibration_from_episodes_fits_the_executed_grasps(tmp_path, capsys):
+    """train --calibrate FILE --episodes RUN: the steps' qualities are mapped back to the
+    network's probability and the Platt map is refitted on their outcomes; runs of another
+    checkpoint, of test heaps or with ground truth are refused in one line."""
+    import shutil
+
+    ckpt = tmp_path / "gqcnn_suction.pt"
+    shutil.copy(default_path("gqcnn-suction"), ckpt)
+    digest = grasps._digest(ckpt)
+    run = _episode_bench(tmp_path, "train", digest)
+    rows = grasps.episode_rows([run], "gqcnn-suction", ckpt)
+    assert len(rows) == 400 and all(0 < p < 1 for p, _ in rows)
+    argv = ["train", "gqcnn-suction", "--calibrate", str(ckpt), "--episodes", str(run)]
+    assert main(argv) == 0
+    capsys.readouterr()
+    a, b = gq.load_gqcnn(ckpt, "gqcnn-suction").calibration
+    assert abs(a - 2.0) < 0.5 and abs(b + 1.0) < 0.5  # the map the lifts were drawn from
+    # the checkpoint changed: its episodes no longer match it
+    assert main(argv) == 2
+    assert "calibrate from episodes of the checkpoint as it is" in capsys.readouterr().err
+    digest = grasps._digest(ckpt)
+    bad_runs = (
+        (_episode_bench(tmp_path, "test", digest), "not 'train'"),
+        (_episode_bench(tmp_path, "train", digest, perception="ground_truth"), "not an image-only"),
+    )
+    capsys.readouterr()
+    for bad, why in bad_runs:
+        err_argv = ["train", "gqcnn-suction", "--calibrate", str(ckpt), "--episodes", str(bad)]
+        assert main(err_argv) == 2
+        err = capsys.readouterr().err
+        assert why in err and err.count("\n") == 1
+    assert main(["train", "gqcnn-pj", "--episodes", str(run)]) == 2
+    assert "--episodes RUN is for --calibrate FILE" in capsys.readouterr().err

@@ -5,7 +5,7 @@ bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --
                [--behaviour B] [--model FILE] [--perception P] (selector)
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR
                 [--data DIR (GQ-CNNs, selector)] --out FILE [--epochs E] [--device D] [--seed S]
-bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true]
+bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true | --episodes RUN...]
 bt-search eval {segmenter,...,occupancy,selector} [--count N] [--seed S]
                [--checkpoint FILE] [--objects SET] [--json]
 
@@ -89,6 +89,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.calibrate is not None:
         return _calibrate(args)
+    if args.episodes:
+        raise UsageError("train --episodes RUN is for --calibrate FILE (a GQ-CNN's calibration)")
     missing = [f for f in ("data", "out") if getattr(args, f) is None]
     if missing:
         raise UsageError(
@@ -119,12 +121,15 @@ def _calibrate(args: argparse.Namespace) -> int:
         )
     if args.data is not None or args.out is not None:
         raise UsageError("train --calibrate FILE refits FILE in place: give no --data or --out")
-    from bt_search.learning.grasps import recalibrate
+    from bt_search.learning.grasps import recalibrate, recalibrate_from_episodes
 
     path = Path(args.calibrate)
     if not path.is_file():
         raise UsageError(f"--calibrate {path}: no such checkpoint")
-    print(json.dumps(recalibrate(path, args.model, masks=args.masks)))
+    if args.episodes:
+        print(json.dumps(recalibrate_from_episodes(path, args.model, args.episodes)))
+    else:
+        print(json.dumps(recalibrate(path, args.model, masks=args.masks)))
     print(f"wrote {path}", file=sys.stderr)
     return 0
 
@@ -232,6 +237,13 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         default="learned",
         help="what the calibration's plans are made on: the learned segmenter's masks, as "
         "in the loop (the default), or the simulator's visible masks",
+    )
+    t.add_argument(
+        "--episodes",
+        nargs="+",
+        metavar="RUN",
+        help="with --calibrate: fit on the grasps that image-only benches RUN (training-split "
+        "heaps, made with FILE as it is) executed, instead of first-look rollouts",
     )
     t.add_argument("--epochs", type=int_arg("--epochs", minimum=1), metavar="E")
     t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

@@ -814,6 +814,87 @@ def recalibrate(path: Path, kind: str, masks: str = CALIBRATION_MASKS) -> dict:
     return cal
 
 
+def _digest(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def episode_rows(runs: list[Path], kind: str, checkpoint: Path) -> list[tuple[float, bool]]:
+    """``(network probability, lifted)`` of every ``kind`` grasp that image-only episodes
+    executed in the benches ``runs`` (folders or results files), made with ``checkpoint``
+    as it is now (its digest must be the records'), on training-split heaps (their heap
+    file says so). The probability is the step's quality mapped back through the
+    checkpoint's calibration. UsageError for a run that is not such a bench."""
+    from bt_search.errors import UsageError
+    from bt_search.study.compare import load_run
+    from bt_search.study.datasets import read_header
+    from primitives.learned.checkpoint import load
+
+    primitive = POLICY_OF[kind]
+    cal = load(checkpoint, kind)["meta"].get("calibration")
+    a, b = (float(cal[0]), float(cal[1])) if cal and len(cal) == 2 else (1.0, 0.0)
+    digest = _digest(checkpoint)
+    rows: list[tuple[float, bool]] = []
+    for run in runs:
+        records = [r for r in load_run(run) if "error" not in r]
+        splits = {}
+        for r in records:
+            where = f"--episodes {run}: {r.get('tree')} on heap {r.get('index')}"
+            if (r.get("backend_options") or {}).get("perception") != "image":
+                raise UsageError(f"{where} is not an image-only episode (--perception image)")
+            if (r.get("models") or {}).get(kind) != digest:
+                raise UsageError(
+                    f"{where} ran {kind} {(r.get('models') or {}).get(kind)}, not {checkpoint} "
+                    f"({digest}): calibrate from episodes of the checkpoint as it is"
+                )
+            heap_file = r.get("heap_file")
+            if heap_file not in splits:
+                if not heap_file or not Path(heap_file).is_file():
+                    raise UsageError(
+                        f"{where}: its heap file {heap_file} is not here (the split is checked "
+                        "from it: run the command where the bench ran, on a bench of --heaps FILE)"
+                    )
+                splits[heap_file] = read_header(heap_file).get("split")
+            if splits[heap_file] != "train":
+                raise UsageError(
+                    f"{where}: its heaps ({heap_file}) are of the {splits[heap_file]!r} split, "
+                    "not 'train' (a calibration never sees test heaps)"
+                )
+            for st in r.get("steps", ()):
+                if st.get("primitive") != primitive or st.get("quality") is None:
+                    continue
+                q = min(max(float(st["quality"]), 1e-6), 1 - 1e-6)
+                z = (math.log(q / (1 - q)) - b) / a
+                rows.append((1.0 / (1.0 + math.exp(-z)), st.get("outcome") == "lifted"))
+    return rows
+
+
+def recalibrate_from_episodes(path: Path, kind: str, runs: list[Path]) -> dict:
+    """Refit checkpoint ``path``'s calibration in place on the grasps that image-only
+    episodes executed with it (``bt-search train KIND --calibrate FILE --episodes RUN``;
+    :func:`episode_rows`): the attempts the loop really makes, the hard objects' repeated
+    ones included, where a first look at a fresh heap (:func:`calibrate`) sees each object
+    once."""
+    from bt_search.errors import UsageError
+    from primitives.learned.checkpoint import load, save
+
+    rows = episode_rows([Path(r) for r in runs], kind, Path(path))
+    if len(rows) < 20:
+        raise UsageError(f"--episodes: {len(rows)} {POLICY_OF[kind]} grasps, too few to fit (20)")
+    blob = load(path, kind)
+    a, bias = fit_calibration(rows)
+    cal = {
+        "calibration": [a, bias] if a > 0 else None,
+        "calibration_rollouts": len(rows),
+        "calibration_success_rate": round(float(np.mean([r[1] for r in rows])), 4),
+        "calibration_heaps": {"episodes": [str(r) for r in runs], "split": "train"},
+        "calibration_table": reliability(rows),
+    }
+    save(path, kind, blob["config"], blob["state_dict"], {**blob["meta"], **cal})
+    return cal
+
+
 def reliability(rows: list[tuple[float, bool]]) -> list[dict]:
     """Success rate per predicted-quality bin: ``[{"bin", "n", "success_rate",
     "mean_quality"}]`` (bins of BINS; empty bins kept with n = 0)."""
