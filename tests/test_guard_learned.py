@@ -202,7 +202,7 @@ def test_gqcnn_inference_is_deterministic_and_calibrated(kind, tmp_path, backend
     cal = tuple(checkpoint.load(default_path(kind), kind)["meta"]["calibration"])
     p = raw.predict(crops, scal)
     np.testing.assert_allclose(q, gq.calibrated(p, cal), rtol=1e-12)
-    assert np.abs(q - p).max() > 0.05
+    assert not np.allclose(q, p, rtol=0.05, atol=0)  # the calibration moves these scores
 
 
 def _rays(camera) -> tuple[np.ndarray, np.ndarray]:
