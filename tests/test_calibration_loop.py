@@ -291,7 +291,11 @@ def test_calibration_from_episodes_fits_the_executed_grasps(tmp_path, capsys):
     shutil.copy(default_path("gqcnn-suction"), ckpt)
     digest = grasps._digest(ckpt)
     run = _episode_bench(tmp_path, "train", digest)
-    rows = grasps.episode_rows([run], "gqcnn-suction", ckpt)
+    from bt_search.study.compare import load_run
+    from bt_search.study.datasets import read_header
+
+    runs = [(str(run), load_run(run))]
+    rows = grasps.episode_rows(runs, "gqcnn-suction", ckpt, lambda f: read_header(f)["split"])
     assert len(rows) == 400 and all(0 < p < 1 for p, _ in rows)
     argv = ["train", "gqcnn-suction", "--calibrate", str(ckpt), "--episodes", str(run)]
     assert main(argv) == 0

@@ -127,7 +127,15 @@ def _calibrate(args: argparse.Namespace) -> int:
     if not path.is_file():
         raise UsageError(f"--calibrate {path}: no such checkpoint")
     if args.episodes:
-        print(json.dumps(recalibrate_from_episodes(path, args.model, args.episodes)))
+        from bt_search.study.compare import load_run
+        from bt_search.study.datasets import read_header
+
+        runs = [(run, load_run(run)) for run in args.episodes]
+
+        def split_of(heap_file: str):
+            return read_header(heap_file).get("split")
+
+        print(json.dumps(recalibrate_from_episodes(path, args.model, runs, split_of)))
     else:
         print(json.dumps(recalibrate(path, args.model, masks=args.masks)))
     print(f"wrote {path}", file=sys.stderr)

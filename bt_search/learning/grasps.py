@@ -820,15 +820,16 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def episode_rows(runs: list[Path], kind: str, checkpoint: Path) -> list[tuple[float, bool]]:
+def episode_rows(
+    runs: list[tuple[str, list[dict]]], kind: str, checkpoint: Path, split_of
+) -> list[tuple[float, bool]]:
     """``(network probability, lifted)`` of every ``kind`` grasp that image-only episodes
-    executed in the benches ``runs`` (folders or results files), made with ``checkpoint``
-    as it is now (its digest must be the records'), on training-split heaps (their heap
-    file says so). The probability is the step's quality mapped back through the
-    checkpoint's calibration. UsageError for a run that is not such a bench."""
+    executed in the benches ``runs`` (``(name, result records)`` each, as the CLI reads
+    them), made with ``checkpoint`` as it is now (its digest must be the records'), on
+    training-split heaps (``split_of(heap_file)``, the heap file's header, says so). The
+    probability is the step's quality mapped back through the checkpoint's calibration.
+    UsageError for a run that is not such a bench."""
     from bt_search.errors import UsageError
-    from bt_search.study.compare import load_run
-    from bt_search.study.datasets import read_header
     from primitives.learned.checkpoint import load
 
     primitive = POLICY_OF[kind]
@@ -836,8 +837,8 @@ def episode_rows(runs: list[Path], kind: str, checkpoint: Path) -> list[tuple[fl
     a, b = (float(cal[0]), float(cal[1])) if cal and len(cal) == 2 else (1.0, 0.0)
     digest = _digest(checkpoint)
     rows: list[tuple[float, bool]] = []
-    for run in runs:
-        records = [r for r in load_run(run) if "error" not in r]
+    for run, records in runs:
+        records = [r for r in records if "error" not in r]
         splits = {}
         for r in records:
             where = f"--episodes {run}: {r.get('tree')} on heap {r.get('index')}"
@@ -855,7 +856,7 @@ def episode_rows(runs: list[Path], kind: str, checkpoint: Path) -> list[tuple[fl
                         f"{where}: its heap file {heap_file} is not here (the split is checked "
                         "from it: run the command where the bench ran, on a bench of --heaps FILE)"
                     )
-                splits[heap_file] = read_header(heap_file).get("split")
+                splits[heap_file] = split_of(heap_file)
             if splits[heap_file] != "train":
                 raise UsageError(
                     f"{where}: its heaps ({heap_file}) are of the {splits[heap_file]!r} split, "
@@ -870,7 +871,9 @@ def episode_rows(runs: list[Path], kind: str, checkpoint: Path) -> list[tuple[fl
     return rows
 
 
-def recalibrate_from_episodes(path: Path, kind: str, runs: list[Path]) -> dict:
+def recalibrate_from_episodes(
+    path: Path, kind: str, runs: list[tuple[str, list[dict]]], split_of
+) -> dict:
     """Refit checkpoint ``path``'s calibration in place on the grasps that image-only
     episodes executed with it (``bt-search train KIND --calibrate FILE --episodes RUN``;
     :func:`episode_rows`): the attempts the loop really makes, the hard objects' repeated
@@ -879,7 +882,7 @@ def recalibrate_from_episodes(path: Path, kind: str, runs: list[Path]) -> dict:
     from bt_search.errors import UsageError
     from primitives.learned.checkpoint import load, save
 
-    rows = episode_rows([Path(r) for r in runs], kind, Path(path))
+    rows = episode_rows(runs, kind, Path(path), split_of)
     if len(rows) < 20:
         raise UsageError(f"--episodes: {len(rows)} {POLICY_OF[kind]} grasps, too few to fit (20)")
     blob = load(path, kind)
@@ -888,7 +891,7 @@ def recalibrate_from_episodes(path: Path, kind: str, runs: list[Path]) -> dict:
         "calibration": [a, bias] if a > 0 else None,
         "calibration_rollouts": len(rows),
         "calibration_success_rate": round(float(np.mean([r[1] for r in rows])), 4),
-        "calibration_heaps": {"episodes": [str(r) for r in runs], "split": "train"},
+        "calibration_heaps": {"episodes": [name for name, _ in runs], "split": "train"},
         "calibration_table": reliability(rows),
     }
     save(path, kind, blob["config"], blob["state_dict"], {**blob["meta"], **cal})
