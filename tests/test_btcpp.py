@@ -28,7 +28,10 @@ from bt_search.language.registry import registry
 
 ROOT = Path(__file__).parent.parent
 TEST_TREES = Path(__file__).parent / "trees"
-TREES = sorted((ROOT / "trees").glob("*.yaml")) + [
+SHIPPED = sorted((ROOT / "trees").glob("*.yaml")) + sorted(
+    (ROOT / "trees" / "beyond").glob("*.yaml")
+)
+TREES = SHIPPED + [
     TEST_TREES / name
     for name in (
         "all_nodes.yaml",
@@ -348,7 +351,7 @@ def assert_same_as_parsed(ours: Behaviour, parsed: Behaviour, prefix: str = "") 
 
 @pytest.mark.parametrize(
     "tree_file",
-    [*sorted((ROOT / "trees").glob("*.yaml")), TEST_TREES / "all_nodes.yaml"],
+    [*SHIPPED, TEST_TREES / "all_nodes.yaml"],
     ids=lambda p: p.name,
 )
 def test_py_trees_own_parser_builds_the_same_tree(tmp_path: Path, tree_file: Path) -> None:

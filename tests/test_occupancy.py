@@ -211,7 +211,7 @@ def test_the_guard_raises_inside_the_occupancy_leaves(guarded, convex_backend):
 def test_a_ground_truth_xray_episode_never_reads_the_targets_amodal_mask_or_pose(
     guarded, convex_backend, checkpoint, planner, monkeypatch
 ):
-    """trees/xray.yaml with ground truth on a heap whose target starts hidden under a box:
+    """trees/beyond/xray.yaml with ground truth on a heap whose target starts hidden under a box:
     predict_occupancy and the occupancy ranking run (from the mesh's descriptor) with every
     pose and amodal accessor raising, and the episode ends normally."""
     b = convex_backend
@@ -225,7 +225,7 @@ def test_a_ground_truth_xray_episode_never_reads_the_targets_amodal_mask_or_pose
         return est
 
     monkeypatch.setattr(Perception, "occupancy", spy)
-    tree = load_tree(TREES / "xray.yaml")
+    tree = load_tree(TREES / "beyond" / "xray.yaml")
     services = {"perception": perception}
     result = run_episode(tree, b, covered_heap(b), 3, planner=planner, services=services)
     assert guarded["ticks"] >= 2 and seen and set(seen) == {"mesh"}

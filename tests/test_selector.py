@@ -2,7 +2,7 @@
 timestep with a model and performs the best. Its features never read the simulator's
 hidden truth (the accessors raise while they are computed), its candidates are the trees'
 own plans (the paper's rule over them is Largest-First + Pushing, step for step), a real
-episode of trees/learned.yaml ends normally, the data set holds what the module doc says,
+episode of trees/beyond/learned.yaml ends normally, the data set holds what the module doc says,
 the choice follows the model's weights, and a missing checkpoint is one line, exit 2.
 A tiny model trained here on 2 convex heaps stands in for models/selector.pt."""
 
@@ -35,7 +35,7 @@ torch = pytest.importorskip("torch")
 
 S = py_trees.common.Status
 BB = py_trees.blackboard.Blackboard
-TREE = TREES / "learned.yaml"
+TREE = TREES / "beyond" / "learned.yaml"
 
 
 @pytest.fixture(autouse=True)
@@ -182,7 +182,7 @@ def test_the_guard_raises(guarded, convex_backend):
 def test_a_ground_truth_episode_never_reads_hidden_truth(
     guarded, convex_backend, checkpoint, planner
 ):
-    """trees/learned.yaml with ground truth on a heap whose target starts mostly hidden: the
+    """trees/beyond/learned.yaml with ground truth on a heap whose target starts mostly hidden: the
     features are computed with every pose, amodal mask and the true target id raising (the
     leaf's planning may read only the visible objects' poses), and the episode ends with
     success or a known failure mode."""

@@ -3,7 +3,7 @@
 The network is :mod:`primitives.learned.selector`; the candidates and their features are
 ``bt_search.leaves.selector``'s (docs/policies.md says what each feature is).
 
-**Data** (``bt-search data selector``): ``count`` episodes of ``trees/learned.yaml`` on
+**Data** (``bt-search data selector``): ``count`` episodes of ``trees/beyond/learned.yaml`` on
 fresh heaps of the *training* split (N drawn in :data:`SIZES`), each from the seed
 ``(seed, i)`` alone, with a *behaviour policy* (the service ``action_chooser``) ranking
 the candidates in place of the model: the paper's Largest-First + Pushing rule or an
@@ -43,7 +43,7 @@ Why not imitation: it can at best match the trees it copies. Episodes whose inde
 multiple of ``VAL_EVERY`` are held out and scored at the end.
 
 **Evaluation** (``bt-search eval selector``): ``count`` fresh *test-split* heaps of
-:data:`EVAL_HEAP_SIZE` objects, each run with ``trees/learned.yaml`` (the checkpoint) and
+:data:`EVAL_HEAP_SIZE` objects, each run with ``trees/beyond/learned.yaml`` (the checkpoint) and
 ``trees/largest_first_push.yaml`` on the same heap and seed: success and mean actions of
 each, the heaps each alone solved with McNemar's exact p, the ratio of mean actions over
 the heaps both solved with a bootstrap 95% interval, the share of pushes, the same on the
@@ -76,7 +76,7 @@ from primitives.types import PRIMITIVES
 
 KIND = "selector"
 TREES = Path(__file__).resolve().parents[2] / "trees"
-TREE = TREES / "learned.yaml"
+TREE = TREES / "beyond" / "learned.yaml"
 BASELINE = TREES / "largest_first_push.yaml"
 SIZES = (10, 20)
 """Objects per heap of a data episode (inclusive range; the paper's N in {10, 15, 20})."""
@@ -265,7 +265,7 @@ def make_data(
     perception: str = "ground_truth",
     sizes: tuple[int, int] = SIZES,
 ) -> dict:
-    """Run ``count`` logged episodes of ``trees/learned.yaml`` under a behaviour policy on
+    """Run ``count`` logged episodes of ``trees/beyond/learned.yaml`` under a behaviour policy on
     heaps of ``split`` (see the module doc) and write them to ``out``. ``behaviour``: one
     of :data:`BEHAVIOURS` (``model``: epsilon-greedy on the selector ``model``, default the
     shipped one); ``perception``: ``ground_truth`` (the paper's simulation) or ``image``."""
@@ -732,7 +732,7 @@ def evaluate(
     split: str = "test",
     heap_size: int = EVAL_HEAP_SIZE,
 ) -> dict:
-    """``trees/learned.yaml`` with the selector ``checkpoint`` (default: the shipped one)
+    """``trees/beyond/learned.yaml`` with the selector ``checkpoint`` (default: the shipped one)
     against Largest-First + Pushing on ``count`` fresh heaps of ``split`` (see the module
     doc), of the object set ``objects`` (default: the set the checkpoint was trained on)."""
     import torch
