@@ -34,9 +34,28 @@ POLICIES_ARG = Arg(
 )
 
 
-def _failed_grasp(step) -> bool:
+def failed_grasp(step) -> bool:
     """Whether an executed step was a grasp that did not lift its object."""
     return step.primitive != "push" and step.outcome != "lifted"
+
+
+def failed_grasp_points(
+    steps, object_id: int, obs
+) -> dict[str, tuple[tuple[float, float, float], ...]]:
+    """Where the failed grasps among ``steps`` on ``object_id`` were (world points, by
+    primitive): jaw centres and suction contacts as commanded. Where ids are a
+    segmenter's (image-only perception) they name other segments in other looks, so
+    every failed grasp of the episode counts: a place is a place."""
+    by_id = masks_are_objects(obs)
+    out: dict[str, list] = {}
+    for s in steps:
+        if (by_id and s.chosen != object_id) or not failed_grasp(s):
+            continue
+        a = s.action
+        point = getattr(a, "center", None) or getattr(a, "point", None)
+        if point is not None:
+            out.setdefault(s.primitive, []).append(tuple(map(float, point)))
+    return {k: tuple(v) for k, v in out.items()}
 
 
 class PlanGrasp(Leaf, leaf_name="plan_grasp"):
@@ -112,7 +131,9 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
         for object_id in candidates:
             if object_id == skipped:
                 continue
-            avoid = self._failed_grasps(object_id, obs) if avoid_failed else None
+            avoid = (
+                failed_grasp_points(self.bb.episode.steps, object_id, obs) if avoid_failed else None
+            )
             grasp, _ = planner.best_grasp(obs, object_id, policies, self.args["planner"], avoid)
             if grasp is None:
                 continue
@@ -140,27 +161,9 @@ class PlanGrasp(Leaf, leaf_name="plan_grasp"):
             self.feedback_message += f" ({named(obs, skipped)} passed over: its grasp just failed)"
         return Status.FAILURE
 
-    def _failed_grasps(
-        self, object_id: int, obs
-    ) -> dict[str, tuple[tuple[float, float, float], ...]]:
-        """Where this episode's failed grasps on ``object_id`` were (world points, by
-        primitive): jaw centres and suction contacts as commanded. Where ids are a
-        segmenter's (image-only perception) they name other segments in other looks, so
-        every failed grasp of the episode counts: a place is a place."""
-        by_id = masks_are_objects(obs)
-        out: dict[str, list] = {}
-        for s in self.bb.episode.steps:
-            if (by_id and s.chosen != object_id) or not _failed_grasp(s):
-                continue
-            a = s.action
-            point = getattr(a, "center", None) or getattr(a, "point", None)
-            if point is not None:
-                out.setdefault(s.primitive, []).append(tuple(map(float, point)))
-        return {k: tuple(v) for k, v in out.items()}
-
     def _just_failed(self) -> int | None:
         """The object of the previous timestep's grasp if it did not lift anything."""
         steps = self.bb.episode.steps
-        if steps and _failed_grasp(steps[-1]):
+        if steps and failed_grasp(steps[-1]):
             return steps[-1].chosen
         return None

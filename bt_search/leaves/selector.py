@@ -40,6 +40,7 @@ import py_trees
 from bt_search.errors import SearchError
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
+from bt_search.leaves.grasping import failed_grasp, failed_grasp_points
 from bt_search.leaves.pushing import CENTER_ARG
 from bt_search.leaves.ranking import occluder_scores
 from bt_search.leaves.words import counted, named
@@ -173,10 +174,6 @@ def propose(
     return out
 
 
-def _failed_grasp(step) -> bool:
-    return step.primitive != "push" and step.outcome != "lifted"
-
-
 def candidate_features(
     obs: Observation,
     masks: list[ObjectMask],
@@ -236,7 +233,7 @@ def candidate_features(
         for s in steps:
             if s.primitive == "push":
                 pushed[s.chosen] = pushed.get(s.chosen, 0) + 1
-            elif _failed_grasp(s):
+            elif failed_grasp(s):
                 failed[s.chosen] = failed.get(s.chosen, 0) + 1
     last = steps[-1] if steps else None
     acted_last = last.chosen if (last is not None and ids_persist) else None
@@ -255,7 +252,7 @@ def candidate_features(
         t / 10.0,
         (per_object * heap_size - t) / 10.0,
         float(push_streak),
-        1.0 if last is not None and _failed_grasp(last) else 0.0,
+        1.0 if last is not None and failed_grasp(last) else 0.0,
     ]
     rows = np.zeros((len(candidates), len(FEATURES)), np.float32)
     for k, c in enumerate(candidates):
@@ -421,7 +418,9 @@ class ChooseAction(Leaf, leaf_name="choose_action"):
         avoid_failed = self.args["avoid_failed"]
         if avoid_failed is None:
             avoid_failed = method == "image"
-        exclude = (lambda oid: _failed_points(episode.steps, oid, obs)) if avoid_failed else None
+        exclude = (
+            (lambda oid: failed_grasp_points(episode.steps, oid, obs)) if avoid_failed else None
+        )
         planner = self.services["planner"]
         primitives = tuple(self.args["primitives"])
         candidates = propose(obs, masks, target, planner, primitives, method, plan_top, exclude)
@@ -485,19 +484,3 @@ class ChooseAction(Leaf, leaf_name="choose_action"):
         if decision.invalid and len(decision.invalid) == len(order):
             return f"no valid push and no grasp worth doing ({counted(n, 'candidate')})"
         return f"no candidate chosen ({counted(n, 'candidate')})"
-
-
-def _failed_points(steps: list, object_id: int, obs: Observation) -> dict[str, tuple]:
-    """Where this episode's failed grasps on ``object_id`` were, by policy (world points;
-    every failed grasp where mask ids do not persist across looks): as ``plan_grasp``'s
-    ``avoid_failed``."""
-    by_id = masks_are_objects(obs)
-    out: dict[str, list] = {}
-    for s in steps:
-        if (by_id and s.chosen != object_id) or not _failed_grasp(s):
-            continue
-        a = s.action
-        point = getattr(a, "center", None) or getattr(a, "point", None)
-        if point is not None:
-            out.setdefault(s.primitive, []).append(tuple(map(float, point)))
-    return {k: tuple(v) for k, v in out.items()}
