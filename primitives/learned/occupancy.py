@@ -206,15 +206,7 @@ def make_network(width: int = 16, descriptor: int = DESCRIPTOR_SIZE, pool: int =
     nn = torch.nn
     F = torch.nn.functional
 
-    def block(cin: int, cout: int, stride: int = 1):
-        return nn.Sequential(
-            nn.Conv2d(cin, cout, 3, stride, 1, bias=False),
-            nn.BatchNorm2d(cout),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(cout, cout, 3, 1, 1, bias=False),
-            nn.BatchNorm2d(cout),
-            nn.ReLU(inplace=True),
-        )
+    from primitives.learned.segmenter import conv_block
 
     class OccupancyNet(nn.Module):
         def __init__(self, width: int, descriptor: int, pool: int) -> None:
@@ -222,16 +214,16 @@ def make_network(width: int = 16, descriptor: int = DESCRIPTOR_SIZE, pool: int =
             w, cin = width, 3 + descriptor
             self.descriptor, self.pool = descriptor, pool
             self.full = nn.Sequential(nn.Conv2d(cin, w // 2, 3, 1, 1), nn.ReLU(inplace=True))
-            self.stem = block(cin, w, 2)  # 1/2
-            self.down1 = block(w, 2 * w, 2)  # 1/4
-            self.down2 = block(2 * w, 4 * w, 2)  # 1/8
-            self.down3 = block(4 * w, 4 * w, 2)  # 1/16
+            self.stem = conv_block(cin, w, 2)  # 1/2
+            self.down1 = conv_block(w, 2 * w, 2)  # 1/4
+            self.down2 = conv_block(2 * w, 4 * w, 2)  # 1/8
+            self.down3 = conv_block(4 * w, 4 * w, 2)  # 1/16
             self.context = nn.Sequential(
                 nn.Linear(4 * w + descriptor, 4 * w), nn.ReLU(inplace=True), nn.Linear(4 * w, 4 * w)
             )
-            self.up2 = block(8 * w, 2 * w)
-            self.up1 = block(4 * w, w)
-            self.up0 = block(2 * w, w)
+            self.up2 = conv_block(8 * w, 2 * w)
+            self.up1 = conv_block(4 * w, w)
+            self.up0 = conv_block(2 * w, w)
             self.head = nn.Sequential(
                 nn.Conv2d(w + w // 2, w, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(w, 1, 1)
             )

@@ -77,34 +77,38 @@ def _torch():
     return torch
 
 
+def conv_block(cin: int, cout: int, stride: int = 1):
+    """Two 3x3 convolutions with batch norm and ReLU, the first with ``stride``: the stage
+    of the segmenter's U-Net (and the occupancy network's)."""
+    nn = _torch().nn
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride, 1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, 1, 1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
 def make_network(width: int = 16):
     """The segmentation network (see the module docstring); ``width`` scales its channels."""
     torch = _torch()
     nn = torch.nn
     F = torch.nn.functional
 
-    def block(cin: int, cout: int, stride: int = 1):
-        return nn.Sequential(
-            nn.Conv2d(cin, cout, 3, stride, 1, bias=False),
-            nn.BatchNorm2d(cout),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(cout, cout, 3, 1, 1, bias=False),
-            nn.BatchNorm2d(cout),
-            nn.ReLU(inplace=True),
-        )
-
     class SegmenterNet(nn.Module):
         def __init__(self, width: int) -> None:
             super().__init__()
             w = width
             self.full = nn.Sequential(nn.Conv2d(3, w // 2, 3, 1, 1), nn.ReLU(inplace=True))
-            self.stem = block(3, w, 2)  # 1/2
-            self.down1 = block(w, 2 * w, 2)  # 1/4
-            self.down2 = block(2 * w, 4 * w, 2)  # 1/8
-            self.down3 = block(4 * w, 4 * w, 2)  # 1/16
-            self.up2 = block(8 * w, 2 * w)
-            self.up1 = block(4 * w, w)
-            self.up0 = block(2 * w, w)
+            self.stem = conv_block(3, w, 2)  # 1/2
+            self.down1 = conv_block(w, 2 * w, 2)  # 1/4
+            self.down2 = conv_block(2 * w, 4 * w, 2)  # 1/8
+            self.down3 = conv_block(4 * w, 4 * w, 2)  # 1/16
+            self.up2 = conv_block(8 * w, 2 * w)
+            self.up1 = conv_block(4 * w, w)
+            self.up0 = conv_block(2 * w, w)
             self.head = nn.Sequential(
                 nn.Conv2d(w + w // 2, w, 3, 1, 1),
                 nn.ReLU(inplace=True),
