@@ -25,6 +25,19 @@ PAPER_TREES = [
 ]
 
 
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread for the test (as training and inference run on the shared
+    2-core machine), its thread count restored after; a module asks for it with
+    ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``."""
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 @pytest.fixture(scope="session")
 def grasp_cache(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("grasps")

@@ -31,13 +31,7 @@ from primitives.learned.recognizer import load_recognizer  # noqa: E402
 from primitives.learned.segmenter import load_segmenter  # noqa: E402
 from primitives.types import ObjectMask  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _resave(tmp, kind: str, name: str, **meta) -> object:

@@ -37,12 +37,7 @@ TARGET, COVER, OTHER = "procedural/box_006", "procedural/box_007", "procedural/b
 TOP_OF_TARGET = 0.027  # box_006 lies flat on its 2.6 cm side, 1 mm above the floor
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -31,12 +31,7 @@ from primitives.types import Observation, TargetView  # noqa: E402
 SHIPPED = default_path("recognizer")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def blob_image(colour, centre, radii, shape=(240, 320)):

@@ -16,13 +16,7 @@ from bt_search.learning import data as ds  # noqa: E402
 from bt_search.learning import segmentation as seg  # noqa: E402
 from primitives.learned.segmenter import load_segmenter, make_network  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _scene_loss(net, x, y) -> float:

@@ -38,12 +38,7 @@ BB = py_trees.blackboard.Blackboard
 TREE = TREES / "beyond" / "learned.yaml"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
