@@ -1,7 +1,8 @@
 """``bt-search data``, ``train`` and ``eval``: the learned models' data, training, evaluation.
 
 bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --seed S --out DIR
-               [--split SPLIT] [--objects SET] [--masks true|learned] [--from-policy] (grasps)
+               [--split SPLIT] [--objects SET] [--masks true|learned] [--from-policy]
+               [--labels mesh|rollout] (grasps)
                [--behaviour B] [--model FILE] [--perception P] (selector)
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR
                 [--data DIR (GQ-CNNs, selector)] --out FILE [--epochs E] [--device D] [--seed S]
@@ -63,11 +64,15 @@ def cmd_data(args: argparse.Namespace) -> int:
             raise UsageError(f"data {args.kind}: {flag} is for selector data")
     if args.from_policy and args.kind != "grasps":
         raise UsageError(f"data {args.kind}: --from-policy is for grasps data")
+    if args.labels is not None and args.kind != "grasps":
+        raise UsageError(f"data {args.kind}: --labels is for grasps data")
     if args.from_policy and args.masks == "true":
         raise UsageError("data grasps --from-policy plans on the learned masks: drop --masks true")
     extra = {} if args.masks is None else {"masks": args.masks}
     if args.from_policy:
         extra["from_policy"] = True
+    if args.labels is not None:
+        extra["labels"] = args.labels
     if args.kind == "selector":
         if args.model is not None and not Path(args.model).is_file():
             raise UsageError(f"--model {args.model}: no such checkpoint")
@@ -197,8 +202,15 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="grasps: mine the candidates the loop's own GQ-CNN policies choose (the models "
         "BT_SEARCH_MODELS or models/ holds; their best-scored ones, CEM included) on the "
-        "learned segmenter's masks, labelled on the meshes: hard examples to train on "
-        "beside a sampled set",
+        "learned segmenter's masks: hard examples to train on beside a sampled set",
+    )
+    d.add_argument(
+        "--labels",
+        choices=("mesh", "rollout"),
+        default=None,
+        help="grasps: label each candidate on the object's mesh (mesh, the default) or by "
+        "executing it in the simulator from the heap at rest (rollout: positive when an "
+        "object is lifted out, as the loop counts; ~0.03 s a candidate)",
     )
     d.add_argument(
         "--behaviour",

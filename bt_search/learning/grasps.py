@@ -20,9 +20,14 @@ object's mesh at its true pose:
   :func:`primitives.grasp_suction.plan_suction` (one grasp, the tool along the image
   approach) must find the tool collision-free and give its robust wrench quality.
 
-The label is ``quality >= LABEL_THRESHOLD`` with the geometric checks passed. A data set
-holds both kinds (``pj_*`` and ``suction_*`` arrays: crops float16, scalars, labels,
-qualities, scene index).
+The label is ``quality >= LABEL_THRESHOLD`` with the geometric checks passed. Or, with
+``--labels rollout``, each candidate is executed in the simulator from the heap at rest
+(its own execution noise) and labelled by what the loop counts: an object lifted out
+(:func:`rollout_labels`). The mesh label's wrench test passes contacts the simulated jaws
+do not hold, and fails some they do: of the 6 best-scored jaw candidates of the shipped
+policy on 3 training heaps, 10% were mesh positives and 42% lifted. A data set holds both
+kinds (``pj_*`` and ``suction_*`` arrays: crops float16, scalars, labels, qualities
+(0/1 for rollout labels), scene index); its meta records how it was labelled.
 
 **Training**: the GQ-CNN of :mod:`primitives.learned.gqcnn` by Adam on a class-weighted
 cross entropy, with the crop's symmetries as augmentation, validated on 10% of the scenes;
@@ -83,6 +88,12 @@ SEAL_REACH = 0.03  # the rollout's seal rays start this far before the contact (
 MIN_AREA = 60  # visible pixels of an object worth sampling on
 PER_OBJECT = {"pj": (36, 20), "suction": (20, 12)}  # (sampled, perturbed) per object
 PJ_NEGATIVE_KEEP = 0.4  # jaw negatives kept (positives are rare in heaps: collisions)
+LABEL_SOURCES = ("mesh", "rollout")
+"""How a data set's candidates are labelled (``--labels``): on the object's mesh (the
+Dex-Net recipe above) or by a rollout (:func:`rollout_labels`: executed in the simulator
+from the heap at rest, positive when an object is lifted out, the loop's own success)."""
+ROLLOUT_PER_OBJECT = {"pj": (12, 6), "suction": (8, 4)}
+"""(sampled, perturbed) per object when every candidate costs a rollout (~0.03 s each)."""
 SHARD_SCENES = 50
 EVAL_COUNT = 40
 ROLLOUT_SCENES = 40
@@ -232,13 +243,21 @@ def scene_samples(
     negative_keep: float = PJ_NEGATIVE_KEEP,
     exact=None,
     masks: str = "true",
+    labels: str = "mesh",
 ) -> dict[str, list[np.ndarray]]:
     """Labelled crops of one scene: ``{name: [array per object]}`` for both kinds (jaw
     negatives thinned to ``negative_keep``). ``exact``: the noise-free observation of
     the same state (rendered if not given). ``masks``: where the candidates are sampled,
-    as :func:`sampling_masks` says."""
-    exact = exact if exact is not None else b.observe_with_truth(noisy=False)
-    hm = labeller.planner.heightmap(exact)
+    as :func:`sampling_masks` says. ``labels``: ``"mesh"`` or ``"rollout"``
+    (:data:`LABEL_SOURCES`; by rollout, ``per_object`` defaults to
+    :data:`ROLLOUT_PER_OBJECT` and no negative is thinned: each label is paid for)."""
+    by_rollout = labels == "rollout"
+    if by_rollout and per_object is PER_OBJECT:
+        per_object = ROLLOUT_PER_OBJECT
+    hm = None
+    if not by_rollout:
+        exact = exact if exact is not None else b.observe_with_truth(noisy=False)
+        hm = labeller.planner.heightmap(exact)
     img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
     out: dict[str, list[np.ndarray]] = {}
 
@@ -252,16 +271,24 @@ def scene_samples(
         jaws = gq.sample_jaw_candidates(img, geom, n_s, rng)
         jaws = gq.JawCandidates.concat([jaws, _perturbed(img, geom, jaws, n_p, rng)])
         if len(jaws):
-            q = labeller.jaw(img, jaws, o, hm, seed=int(rng.integers(2**31)))
-            keep = (q >= LABEL_THRESHOLD) | (rng.random(len(q)) < negative_keep)
-            jaws, q = jaws.take(np.flatnonzero(keep)), q[keep]
+            s = int(rng.integers(2**31))
+            if by_rollout:
+                q = rollout_labels(b, img, jaws, seed=s)
+            else:
+                q = labeller.jaw(img, jaws, o, hm, seed=s)
+                keep = (q >= LABEL_THRESHOLD) | (rng.random(len(q)) < negative_keep)
+                jaws, q = jaws.take(np.flatnonzero(keep)), q[keep]
             crops, scal = gq.jaw_inputs(img, jaws)
             add("pj", crops, scal, q, o.id)
         n_s, n_p = per_object["suction"]
         cups = gq.sample_suction_candidates(img, geom, n_s, rng)
         cups = gq.SuctionCandidates.concat([cups, _perturbed(img, geom, cups, n_p, rng)])
         if len(cups):
-            q = labeller.suction_quality(cups, o, hm, seed=int(rng.integers(2**31)))
+            s = int(rng.integers(2**31))
+            if by_rollout:
+                q = rollout_labels(b, img, cups, seed=s)
+            else:
+                q = labeller.suction_quality(cups, o, hm, seed=s)
             crops, scal = gq.suction_inputs(img, cups)
             add("suction", crops, scal, q, o.id)
     return out
@@ -295,7 +322,15 @@ POLICY_TOP = {"pj": 12, "suction": 8}
 
 
 def policy_samples(
-    b, obs, index: int, seed: int, labeller: Labeller, policies: dict, exact=None, top=POLICY_TOP
+    b,
+    obs,
+    index: int,
+    seed: int,
+    labeller: Labeller,
+    policies: dict,
+    exact=None,
+    top=POLICY_TOP,
+    labels: str = "mesh",
 ) -> dict[str, list[np.ndarray]]:
     """Labelled crops of what the loop's own policies choose in one scene: on every learned
     segment that one object mostly covers (:func:`sampling_masks` ``"learned"``), each
@@ -303,9 +338,13 @@ def policy_samples(
     episode, and its ``top`` best-scored candidates are labelled on that object's mesh.
     These are the hard examples (Dex-Net 4.0's on-policy data): the network trained on
     sampled candidates ranks well, but its CEM climbs to the grasps it over-scores (jaw
-    precision at 0.5 was 0.27), and those are the ones it executes."""
-    exact = exact if exact is not None else b.observe_with_truth(noisy=False)
-    hm = labeller.planner.heightmap(exact)
+    precision at 0.5 was 0.27), and those are the ones it executes. ``labels``: on the
+    object's mesh or by rollouts (:func:`rollout_labels`), as :data:`LABEL_SOURCES` says."""
+    by_rollout = labels == "rollout"
+    hm = None
+    if not by_rollout:
+        exact = exact if exact is not None else b.observe_with_truth(noisy=False)
+        hm = labeller.planner.heightmap(exact)
     img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
     out: dict[str, list[np.ndarray]] = {}
     for o, mask in sampling_masks(obs, "learned"):
@@ -325,11 +364,16 @@ def policy_samples(
             _, cand, q, _ = policy.last
             order = np.argsort(-q, kind="stable")[: top[prefix]]
             c = cand.take(order[q[order] >= 0])
+            s = int(rng.integers(2**31))
+            if by_rollout:
+                ql = rollout_labels(b, img, c, seed=s)
+            elif prefix == "pj":
+                ql = labeller.jaw(img, c, o, hm, seed=s)
+            else:
+                ql = labeller.suction_quality(c, o, hm, seed=s)
             if prefix == "pj":
-                ql = labeller.jaw(img, c, o, hm, seed=int(rng.integers(2**31)))
                 crops, scal = gq.jaw_inputs(img, c)
             else:
-                ql = labeller.suction_quality(c, o, hm, seed=int(rng.integers(2**31)))
                 crops, scal = gq.suction_inputs(img, c)
             _add(out, prefix, crops, scal, ql, o.id, index)
     return out
@@ -371,6 +415,7 @@ def generate(
     objects=None,
     masks: str = "true",
     policies: dict | None = None,
+    labels: str = "mesh",
 ) -> dict[str, np.ndarray]:
     """Labelled samples of ``count`` seeded scenes of ``split`` (both kinds) of the object
     set ``objects`` (default: concave), sampled in ``masks`` (:func:`sampling_masks`), or
@@ -382,9 +427,9 @@ def generate(
     shard = 0
     for i, b, obs in ds.scenes(count, seed, split, objects=objects):
         if policies is not None:
-            samples = policy_samples(b, obs, i, seed, labeller, policies)
+            samples = policy_samples(b, obs, i, seed, labeller, policies, labels=labels)
         else:
-            samples = scene_samples(b, obs, i, seed, labeller, masks=masks)
+            samples = scene_samples(b, obs, i, seed, labeller, masks=masks, labels=labels)
         for k, v in samples.items():
             parts.setdefault(k, []).extend(v)
         if on_shard is not None and ((i + 1) % SHARD_SCENES == 0 or i + 1 == count):
@@ -402,14 +447,18 @@ def make_data(
     objects=None,
     masks: str = "true",
     from_policy: bool = False,
+    labels: str = "mesh",
 ) -> dict:
     """``bt-search data grasps``: labelled crops of both kinds in shards under ``out``,
     from heaps of the object set ``objects`` (an ``ObjectSet``; default: concave), sampled
     in ``masks`` (``--masks``, :func:`sampling_masks`), or mined from the loop's own
     policies on the learned segmenter's masks (``--from-policy``, :func:`policy_samples`;
-    the checkpoints' digests are recorded)."""
+    the checkpoints' digests are recorded), each labelled on the mesh or by a rollout
+    (``--labels``, :data:`LABEL_SOURCES`)."""
     from primitives.learned.checkpoint import digests
 
+    if labels not in LABEL_SOURCES:
+        raise ValueError(f"unknown labels {labels!r} (known: {', '.join(LABEL_SOURCES)})")
     t0 = time.perf_counter()
     policies = loop_policies() if from_policy else None
     if from_policy:
@@ -423,7 +472,16 @@ def make_data(
             totals[p][1] += int(arrays[f"{p}_label"].sum())
 
     out.mkdir(parents=True, exist_ok=True)
-    generate(count, seed, split, on_shard=write, objects=objects, masks=masks, policies=policies)
+    generate(
+        count,
+        seed,
+        split,
+        on_shard=write,
+        objects=objects,
+        masks=masks,
+        policies=policies,
+        labels=labels,
+    )
     summary = {
         "pj_samples": totals["pj"][0],
         "pj_positive": totals["pj"][1],
@@ -431,6 +489,7 @@ def make_data(
         "suction_positive": totals["suction"][1],
         "label_threshold": LABEL_THRESHOLD,
         "masks": masks,
+        "labels": labels,
         **({"from_policy": digests()} if from_policy else {}),
         "seconds": round(time.perf_counter() - t0, 1),
     }
@@ -674,17 +733,32 @@ def train(
 # --------------------------------------------------------------------------------------
 
 
-def rollout(b, action, of_object: bool = True) -> bool:
+def rollout(b, action, of_object: bool = True, seed: int | None = None) -> bool:
     """Execute ``action`` from the backend's heap as it was reset; whether its object was
     lifted out (``of_object``: ``action.object_id`` is a true object id), or whether any
     object was (``of_object=False``: a plan on a learned segment, whose id is a mask's; the
-    backend finds the object the tool meets, as in an image-mode episode)."""
-    b.reset(b.heap)
+    backend finds the object the tool meets, as in an image-mode episode). ``seed``: of
+    the execution noise (default the heap's)."""
+    b.reset(b.heap, seed)
     b.start(action)
     r = b.poll()
     if r is None or r.lifted is None:
         return False
     return r.lifted == action.object_id if of_object else True
+
+
+def rollout_labels(b, img, cand, seed: int) -> np.ndarray:
+    """(N,) 1.0 where candidate ``k`` of ``cand`` (sampled on ``img``), executed in the
+    simulator from the backend's heap at rest, lifts an object out (whichever the tool
+    meets, as in an image-mode episode), else 0.0. The execution noise of candidate ``k``
+    is seeded from ``seed + k``; the backend is left reset to its heap."""
+    q = np.zeros(len(cand))
+    for k in range(len(cand)):
+        g = gq.candidate_grasp(img, cand, k, object_id=-1)
+        q[k] = float(rollout(b, g, of_object=False, seed=seed + k))
+    if len(cand):
+        b.reset(b.heap)
+    return q
 
 
 def candidate_rollouts(b, policy, chosen, seed, of_object: bool = True) -> list[tuple[float, bool]]:

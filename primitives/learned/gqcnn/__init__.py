@@ -51,6 +51,7 @@ from primitives.learned.gqcnn.network import (
 from primitives.learned.gqcnn.policy import (
     CEMSettings,
     GQCNNPolicy,
+    candidate_grasp,
     load_gqcnn,
     perturb_jaws,
     perturb_suction,
@@ -85,6 +86,7 @@ __all__ = [
     "MaskGeometry",
     "SuctionCandidates",
     "calibrated",
+    "candidate_grasp",
     "crop_metres_grid",
     "crops_at",
     "fill_depth",

@@ -57,6 +57,39 @@ class CEMSettings:
     jitter_offset: float = 0.004
 
 
+def candidate_grasp(
+    img: DepthImage,
+    cand: JawCandidates | SuctionCandidates,
+    k: int,
+    object_id: int,
+    quality: float = 0.0,
+) -> ParallelJawGrasp | SuctionGrasp:
+    """Candidate ``k`` of ``cand`` (sampled on ``img``) as the world grasp a backend
+    executes: a suction point with its approach, or a jaw line whose approach is the
+    camera's optical axis made perpendicular to the jaw axis."""
+    if isinstance(cand, SuctionCandidates):
+        return SuctionGrasp(
+            object_id=object_id,
+            point=vec3(cand.points[k]),
+            approach=vec3(cand.approach[k]),
+            quality=quality,
+        )
+    best = cand.take(np.array([k]))
+    centre = img.point(best.u, best.v, best.depth)[0]
+    axis = img.image_dir_to_world(best.theta)[0]
+    approach = img.T[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    approach = approach - (approach @ axis) * axis
+    approach /= np.linalg.norm(approach)
+    return ParallelJawGrasp(
+        object_id=object_id,
+        center=vec3(centre),
+        axis=vec3(axis),
+        approach=vec3(approach),
+        width=float(best.opening[0]),
+        quality=quality,
+    )
+
+
 class GQCNNPolicy:
     """A loaded GQ-CNN and its CEM policy (:meth:`plan`)."""
 
@@ -163,27 +196,7 @@ class GQCNNPolicy:
         by the caller) as a world grasp with its quality (the plan returns the best;
         evaluations execute others too)."""
         img, cand, q, object_id = self.last if last is None else last
-        if isinstance(cand, SuctionCandidates):
-            return SuctionGrasp(
-                object_id=object_id,
-                point=vec3(cand.points[k]),
-                approach=vec3(cand.approach[k]),
-                quality=float(q[k]),
-            )
-        best = cand.take(np.array([k]))
-        centre = img.point(best.u, best.v, best.depth)[0]
-        axis = img.image_dir_to_world(best.theta)[0]
-        approach = img.T[:3, :3] @ np.array([0.0, 0.0, 1.0])
-        approach = approach - (approach @ axis) * axis
-        approach /= np.linalg.norm(approach)
-        return ParallelJawGrasp(
-            object_id=object_id,
-            center=vec3(centre),
-            axis=vec3(axis),
-            approach=vec3(approach),
-            width=float(best.opening[0]),
-            quality=float(q[k]),
-        )
+        return candidate_grasp(img, cand, k, object_id, float(q[k]))
 
     def top(self, k: int, last: tuple | None = None) -> list[ParallelJawGrasp | SuctionGrasp]:
         """The ``k`` best scored candidates of the last plan (or of ``last``) as world
