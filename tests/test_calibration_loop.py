@@ -163,6 +163,61 @@ def test_mined_samples_are_the_policys_best_scored_candidates(scene):
         assert {0, 1} >= set(np.unique(np.concatenate(out[f"{prefix}_label"])))
 
 
+def test_rollout_labels_are_what_the_simulator_lifts(scene):
+    """--labels rollout: a candidate's label is whether it, executed from the heap at rest
+    through the backend's own protocol (its noise seeded per candidate), lifts an object
+    out; the same seed gives the same labels, and the backend is left at its heap."""
+    b, obs = scene
+    img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
+    rng = np.random.default_rng(0)
+    sets = []  # the most visible object with both kinds of candidate
+    for o in sorted(obs.ground_truth.objects, key=lambda o: -int(o.modal.sum())):
+        geom = gq.MaskGeometry(o.modal)
+        sets = [
+            ("suction", gq.sample_suction_candidates(img, geom, 6, rng)),
+            ("jaws", gq.sample_jaw_candidates(img, geom, 6, rng)),
+        ]
+        if all(len(c) for _, c in sets):
+            break
+    found = {}
+    for name, cand in sets:
+        assert len(cand) > 0
+        q = grasps.rollout_labels(b, img, cand, seed=5)
+        assert set(np.unique(q)) <= {0.0, 1.0}
+        np.testing.assert_array_equal(q, grasps.rollout_labels(b, img, cand, seed=5))
+        assert len(b.world.bodies) == len(b.heap.poses)  # reset to the heap, nothing gone
+        for k in range(len(cand)):
+            b.reset(b.heap, 5 + k)
+            b.start(gq.candidate_grasp(img, cand, k, object_id=-1))
+            r = b.poll()
+            assert (r.lifted is not None) == bool(q[k]), (name, k, r.outcome)
+        found[name] = q
+    b.reset(b.heap)
+    # suction on a well visible object of a heap of 8 lifts something
+    assert found["suction"].any()
+
+
+def test_rollout_labelled_data_records_how_it_was_labelled(tmp_path, capsys):
+    out = tmp_path / "r"
+    argv = ["data", "grasps", "--count", "1", "--seed", "4", "--objects", "convex"]
+    assert main([*argv, "--labels", "rollout", "--out", str(out)]) == 0
+    capsys.readouterr()
+    meta = ds.read_meta(out, "grasps")
+    assert meta["labels"] == "rollout"
+    arrays = ds.read_shards(out)
+    for prefix in ("pj", "suction"):
+        q = arrays[f"{prefix}_quality"]
+        assert len(q) > 0 and set(np.unique(q)) <= {0.0, 1.0}
+        np.testing.assert_array_equal(arrays[f"{prefix}_label"], q.astype(np.uint8))
+    # at most ROLLOUT_PER_OBJECT candidates an object, none thinned
+    objects = len(np.unique(arrays["pj_object"]))
+    assert len(arrays["pj_quality"]) <= objects * sum(grasps.ROLLOUT_PER_OBJECT["pj"])
+    # --labels is for grasps data only
+    bad = ["data", "segmentation", "--count", "1", "--labels", "rollout"]
+    assert main([*bad, "--out", str(tmp_path / "s")]) == 2
+    assert "--labels is for grasps data" in capsys.readouterr().err
+
+
 def test_train_takes_several_grasps_data_sets_of_one_object_set(tmp_path, capsys):
     base, mined, other = tmp_path / "base", tmp_path / "mined", tmp_path / "other"
     assert (
