@@ -214,6 +214,17 @@ class Labeller:
         return q
 
 
+def label_candidates(b, img, cand, o, hm, labeller: Labeller, seed: int, labels: str) -> np.ndarray:
+    """(N,) qualities of ``cand`` (jaw or suction candidates on ``img``) as ``labels``
+    says: the mesh labels of object ``o`` against the exact heightmap ``hm``, or the 0/1
+    outcomes of rollouts from the backend's heap (:func:`rollout_labels`)."""
+    if labels == "rollout":
+        return rollout_labels(b, img, cand, seed=seed)
+    if isinstance(cand, gq.JawCandidates):
+        return labeller.jaw(img, cand, o, hm, seed=seed)
+    return labeller.suction_quality(cand, o, hm, seed=seed)
+
+
 def _perturbed(img, geom, base, n: int, rng):
     """CEM-like perturbations of sampled candidates (what the policy scores later)."""
     if len(base) == 0 or n <= 0:
@@ -271,11 +282,8 @@ def scene_samples(
         jaws = gq.sample_jaw_candidates(img, geom, n_s, rng)
         jaws = gq.JawCandidates.concat([jaws, _perturbed(img, geom, jaws, n_p, rng)])
         if len(jaws):
-            s = int(rng.integers(2**31))
-            if by_rollout:
-                q = rollout_labels(b, img, jaws, seed=s)
-            else:
-                q = labeller.jaw(img, jaws, o, hm, seed=s)
+            q = label_candidates(b, img, jaws, o, hm, labeller, int(rng.integers(2**31)), labels)
+            if not by_rollout:
                 keep = (q >= LABEL_THRESHOLD) | (rng.random(len(q)) < negative_keep)
                 jaws, q = jaws.take(np.flatnonzero(keep)), q[keep]
             crops, scal = gq.jaw_inputs(img, jaws)
@@ -284,11 +292,7 @@ def scene_samples(
         cups = gq.sample_suction_candidates(img, geom, n_s, rng)
         cups = gq.SuctionCandidates.concat([cups, _perturbed(img, geom, cups, n_p, rng)])
         if len(cups):
-            s = int(rng.integers(2**31))
-            if by_rollout:
-                q = rollout_labels(b, img, cups, seed=s)
-            else:
-                q = labeller.suction_quality(cups, o, hm, seed=s)
+            q = label_candidates(b, img, cups, o, hm, labeller, int(rng.integers(2**31)), labels)
             crops, scal = gq.suction_inputs(img, cups)
             add("suction", crops, scal, q, o.id)
     return out
@@ -364,13 +368,7 @@ def policy_samples(
             _, cand, q, _ = policy.last
             order = np.argsort(-q, kind="stable")[: top[prefix]]
             c = cand.take(order[q[order] >= 0])
-            s = int(rng.integers(2**31))
-            if by_rollout:
-                ql = rollout_labels(b, img, c, seed=s)
-            elif prefix == "pj":
-                ql = labeller.jaw(img, c, o, hm, seed=s)
-            else:
-                ql = labeller.suction_quality(c, o, hm, seed=s)
+            ql = label_candidates(b, img, c, o, hm, labeller, int(rng.integers(2**31)), labels)
             if prefix == "pj":
                 crops, scal = gq.jaw_inputs(img, c)
             else:
