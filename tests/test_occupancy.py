@@ -19,6 +19,7 @@ import py_trees
 import pytest
 from conftest import TREES, tick
 from hand_heaps import hand_heap
+from hidden_truth import guard_hidden_truth, guard_while_ticking
 
 from bt_search.errors import SearchError
 from bt_search.language.loader import load_tree
@@ -27,7 +28,7 @@ from bt_search.learning import occupancy as learn
 from bt_search.run.episode import run_episode
 from bt_search.run.perception import OccupancyEstimate, Perception
 from primitives.learned import occupancy as occ
-from primitives.types import ObjectMask, ObjectState, Observation
+from primitives.types import ObjectMask, Observation
 
 torch = pytest.importorskip("torch")
 
@@ -149,43 +150,15 @@ def test_rank_objects_orders_by_the_mass_each_mask_covers(episode_state):
 
 @pytest.fixture()
 def guarded(monkeypatch):
-    """While a guarded leaf ticks, reading any object's ``pose`` or ``amodal`` raises."""
-    state = {"on": False, "ticks": 0}
-
-    def get_pose(self):
-        if state["on"]:
-            raise AssertionError(f"an occupancy leaf read the pose of object {self.id}")
-        return self.__dict__["pose"]
-
-    def set_pose(self, value):
-        self.__dict__["pose"] = value
-
-    def get_amodal(self):
-        if state["on"]:
-            raise AssertionError(f"an occupancy leaf read the amodal mask of object {self.id}")
-        if "amodal" not in self.__dict__:
-            self.__dict__["amodal"] = self.silhouette()
-        return self.__dict__["amodal"]
-
-    monkeypatch.setattr(ObjectState, "pose", property(get_pose, set_pose), raising=False)
-    monkeypatch.setattr(ObjectState, "amodal", property(get_amodal))
-
-    def guard(cls):
-        update = cls.update
-
-        def guarded_update(self):
-            if cls.leaf_name == "rank_objects" and self.args["order"] != "occupancy":
-                return update(self)
-            state["on"], state["ticks"] = True, state["ticks"] + 1
-            try:
-                return update(self)
-            finally:
-                state["on"] = False
-
-        monkeypatch.setattr(cls, "update", guarded_update)
-
-    guard(get_leaf("predict_occupancy"))
-    guard(get_leaf("rank_objects"))
+    """While an occupancy leaf ticks, reading any object's ``pose`` or ``amodal`` raises."""
+    state = guard_hidden_truth(monkeypatch, "an occupancy leaf")
+    guard_while_ticking(monkeypatch, state, get_leaf("predict_occupancy"))
+    guard_while_ticking(
+        monkeypatch,
+        state,
+        get_leaf("rank_objects"),
+        when=lambda leaf: leaf.args["order"] == "occupancy",
+    )
     return state
 
 

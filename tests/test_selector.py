@@ -20,6 +20,7 @@ import numpy as np
 import py_trees
 import pytest
 from conftest import TREES, tick
+from hidden_truth import guard_hidden_truth, guard_while_ticking
 
 from bt_search.cli import main
 from bt_search.language.loader import load_tree
@@ -29,7 +30,7 @@ from bt_search.leaves import selector as leaf_module
 from bt_search.leaves.selector import FEATURES
 from bt_search.run.episode import run_episode
 from bt_search.run.state import FAILURE_MODES
-from primitives.types import GroundTruth, ObjectMask, ObjectState
+from primitives.types import ObjectMask
 
 torch = pytest.importorskip("torch")
 
@@ -101,37 +102,11 @@ def test_the_data_are_a_function_of_the_seed(data, tmp_path):
 @pytest.fixture()
 def guarded(monkeypatch):
     """Reading hidden truth raises while it is on: every object's pose and amodal mask,
-    the ground truth's target id. ``visible`` (a set of ids) lets the poses of those
-    objects be read (the mesh planner plans a visible object's grasps at its pose)."""
-    state = {"on": False, "visible": set(), "features": 0, "ticks": 0}
-
-    def get_pose(self):
-        if state["on"] and self.id not in state["visible"]:
-            raise AssertionError(f"the selector read the pose of object {self.id}")
-        return self.__dict__["pose"]
-
-    def set_pose(self, value):
-        self.__dict__["pose"] = value
-
-    def get_amodal(self):
-        if state["on"]:
-            raise AssertionError(f"the selector read the amodal mask of object {self.id}")
-        if "amodal" not in self.__dict__:
-            self.__dict__["amodal"] = self.silhouette()
-        return self.__dict__["amodal"]
-
-    def get_target(self):
-        if state["on"]:
-            raise AssertionError("the selector read the ground truth's target id")
-        return self.__dict__["target_id"]
-
-    def set_target(self, value):
-        self.__dict__["target_id"] = value
-
-    monkeypatch.setattr(ObjectState, "pose", property(get_pose, set_pose), raising=False)
-    monkeypatch.setattr(ObjectState, "amodal", property(get_amodal))
-    monkeypatch.setattr(GroundTruth, "target_id", property(get_target, set_target), raising=False)
-
+    the ground truth's target id. While ``choose_action`` ticks, the poses of the visible
+    objects may be read (the mesh planner plans a visible object's grasps at its pose),
+    while the features are computed none."""
+    state = guard_hidden_truth(monkeypatch, "the selector", target_id=True)
+    state["features"] = 0
     features = leaf_module.candidate_features
 
     def guarded_features(*args, **kwargs):
@@ -143,18 +118,12 @@ def guarded(monkeypatch):
             state["visible"] = visible
 
     monkeypatch.setattr(leaf_module, "candidate_features", guarded_features)
-    cls = get_leaf("choose_action")
-    update = cls.update
-
-    def guarded_update(self):
-        state["on"], state["ticks"] = True, state["ticks"] + 1
-        state["visible"] = {m.id for m in self.bb.masks}
-        try:
-            return update(self)
-        finally:
-            state["on"], state["visible"] = False, set()
-
-    monkeypatch.setattr(cls, "update", guarded_update)
+    guard_while_ticking(
+        monkeypatch,
+        state,
+        get_leaf("choose_action"),
+        visible=lambda leaf: {m.id for m in leaf.bb.masks},
+    )
     return state
 
 
