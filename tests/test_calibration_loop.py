@@ -373,3 +373,14 @@ def test_calibration_from_episodes_fits_the_executed_grasps(tmp_path, capsys):
         assert why in err and err.count("\n") == 1
     assert main(["train", "gqcnn-pj", "--episodes", str(run)]) == 2
     assert "--episodes RUN is for --calibrate FILE" in capsys.readouterr().err
+
+
+def test_eval_scores_the_network_against_rollout_labels_too():
+    """``eval gqcnn-*`` reports the classification against rollout labels (the candidates
+    of the loop's masks, each executed) beside the mesh labels' one."""
+    out = grasps.evaluate("gqcnn-suction", 1, 1000, None, objects="convex")
+    r = out["rollout_labels"]
+    assert r is not None and r["samples"] > 0 and r["scenes"] == 1
+    assert 0.0 <= r["positive_fraction"] <= 1.0
+    assert 0.0 <= r["balanced_accuracy"] <= 1.0 and 0.0 <= r["auc"] <= 1.0
+    assert out["test_samples"] > 0  # the mesh labels' classification is still there

@@ -29,8 +29,9 @@ from bt_search.run.state import StepRecord, object_words
 from bt_search.watch.trace import load_trace
 
 TREE = TREES / "largest_first_push.yaml"
-# 5 convex objects, seed 3: two grasps, both on mask 3 of their look, on objects 1 and 0
-HEAP = ["--heap-size", "5", "--seed", "3", "--objects", "convex"]
+# 5 convex objects, seed 16: two steps with the shipped models, on masks whose ids are not the
+# ids of the objects acted on
+HEAP = ["--heap-size", "5", "--seed", "16", "--objects", "convex"]
 IMAGE = ["--perception", "image", "--split", "test"]
 OLD_STEP_KEYS = [
     "primitive", "object", "target", "quality", "v_t", "reward", "outcome", "removed", "message",

@@ -220,7 +220,7 @@ def test_trace_carries_the_camera(heap_file, traced, backend, tmp_path):
 
 
 # -- image-only perception: the depth the tree saw, its masks, the planner's candidates -----
-IMAGE_HEAP = ["--heap-size", "5", "--seed", "3", "--objects", "convex"]  # test_mask_ids.py's
+IMAGE_HEAP = ["--heap-size", "5", "--seed", "16", "--objects", "convex"]  # test_mask_ids.py's
 IMAGE = ["--perception", "image", "--split", "test"]
 OLD_TICK_KEYS = {"kind", "tick", "status", "nodes", "blackboard", "observation", "action"}
 OLD_TICK_KEYS |= {"quality", "chooser", "outcome", "step", "timing"}
@@ -260,7 +260,7 @@ def test_image_looks_carry_the_depth_the_tree_saw_and_the_candidates(image_trace
     trace_dir, _, result = image_traced
     t = load_trace(trace_dir)
     with PybulletBackend(perception="image", split="test", object_set="convex") as sim:
-        sim.reset(sim.generate_heap(5, 3), seed=3)
+        sim.reset(sim.generate_heap(5, 16), seed=16)
         seen = sim.observe()
     assert not masks_are_objects(seen)
     want = np.nan_to_num(np.asarray(seen.depth, float) * 1000.0, nan=0.0, posinf=0.0)

@@ -50,6 +50,10 @@ scored candidate of each lower quality bin (what the CEM saw but did not choose)
 whole range of the network's score meets real rollouts. ``reliability.image_loop`` (and
 ``image_loop_candidates``) is the same on the learned segmenter's masks, as the image
 pipeline plans in the loop (success = an object lifted out): the table to trust.
+``rollout_labels`` is the classification against rollout labels instead: the candidates
+sampled on the learned segmenter's masks of the first ``ROLLOUT_LABEL_SCENES`` heaps,
+each executed (:func:`rollout_labels`), what a network trained with ``--labels rollout``
+learns.
 """
 
 from __future__ import annotations
@@ -98,6 +102,7 @@ SHARD_SCENES = 50
 EVAL_COUNT = 40
 ROLLOUT_SCENES = 40
 ROLLOUT_OBJECTS = 4
+ROLLOUT_LABEL_SCENES = 20  # eval: heaps whose learned-mask candidates are labelled by rollouts
 BINS = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0000001)
 CALIBRATION_COUNT = 120  # training-split heaps whose rollouts calibrate a trained network
 CALIBRATION_SEED = 5000
@@ -1017,9 +1022,15 @@ def evaluate(
         "image_loop_candidates": [],
     }
     rollout_outcomes = {"mesh": [0, 0], "image": [0, 0], "image_loop": [0, 0]}
+    by_rollout: dict[str, list[np.ndarray]] = {}
     for i, b, obs in ds.scenes(count, seed, "test", objects=objects):
         exact = b.observe_with_truth(noisy=False)
         samples = scene_samples(b, obs, i, seed, labeller, negative_keep=1.0, exact=exact)
+        if i < ROLLOUT_LABEL_SCENES:  # what the loop counts, on the loop's masks
+            more = scene_samples(b, obs, i, seed, labeller, masks="learned", labels="rollout")
+            for k, v in more.items():
+                if k.startswith(prefix + "_"):
+                    by_rollout.setdefault(k, []).extend(v)
         for k, v in samples.items():
             if k.startswith(prefix + "_"):
                 parts.setdefault(k, []).extend(v)
@@ -1069,6 +1080,15 @@ def evaluate(
     S = arrays.get(f"{prefix}_scalars", np.zeros((0, gq.N_SCALARS[kind])))
     p = predict(policy.net, X, S)
     metrics = classification(p, y)
+    r = {k: np.concatenate(v) for k, v in by_rollout.items()}
+    yr = r.get(f"{prefix}_label", np.zeros(0))
+    if len(yr):
+        pr = predict(policy.net, r[f"{prefix}_crops"], r[f"{prefix}_scalars"])
+        on_rollouts = {**classification(pr, yr), "samples": int(len(yr))}
+        on_rollouts["positive_fraction"] = round(float(np.mean(yr)), 4)
+        on_rollouts["scenes"] = min(count, ROLLOUT_LABEL_SCENES)
+    else:
+        on_rollouts = None
     return {
         "balanced_accuracy": metrics["balanced_accuracy"],
         "precision_at_0.5": metrics["precision_at_0.5"],
@@ -1087,4 +1107,5 @@ def evaluate(
             for name, v in rollout_outcomes.items()
         },
         "reliability": {name: reliability(r) for name, r in rows.items()},
+        "rollout_labels": on_rollouts,
     }
