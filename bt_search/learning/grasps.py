@@ -219,6 +219,15 @@ class Labeller:
         return q
 
 
+def mesh_heightmap(b, labeller: Labeller, exact, labels: str):
+    """The exact heightmap the mesh labels check collisions on (``exact``: the noise-free
+    observation, rendered if None); None for rollout labels, which need none."""
+    if labels == "rollout":
+        return None
+    exact = exact if exact is not None else b.observe_with_truth(noisy=False)
+    return labeller.planner.heightmap(exact)
+
+
 def label_candidates(b, img, cand, o, hm, labeller: Labeller, seed: int, labels: str) -> np.ndarray:
     """(N,) qualities of ``cand`` (jaw or suction candidates on ``img``) as ``labels``
     says: the mesh labels of object ``o`` against the exact heightmap ``hm``, or the 0/1
@@ -255,7 +264,7 @@ def scene_samples(
     index: int,
     seed: int,
     labeller: Labeller,
-    per_object=PER_OBJECT,
+    per_object=None,
     negative_keep: float = PJ_NEGATIVE_KEEP,
     exact=None,
     masks: str = "true",
@@ -265,15 +274,12 @@ def scene_samples(
     negatives thinned to ``negative_keep``). ``exact``: the noise-free observation of
     the same state (rendered if not given). ``masks``: where the candidates are sampled,
     as :func:`sampling_masks` says. ``labels``: ``"mesh"`` or ``"rollout"``
-    (:data:`LABEL_SOURCES`; by rollout, ``per_object`` defaults to
-    :data:`ROLLOUT_PER_OBJECT` and no negative is thinned: each label is paid for)."""
+    (:data:`LABEL_SOURCES`; ``per_object`` defaults to :data:`PER_OBJECT`, by rollout to
+    :data:`ROLLOUT_PER_OBJECT`, and then no negative is thinned: each label is paid for)."""
     by_rollout = labels == "rollout"
-    if by_rollout and per_object is PER_OBJECT:
-        per_object = ROLLOUT_PER_OBJECT
-    hm = None
-    if not by_rollout:
-        exact = exact if exact is not None else b.observe_with_truth(noisy=False)
-        hm = labeller.planner.heightmap(exact)
+    if per_object is None:
+        per_object = ROLLOUT_PER_OBJECT if by_rollout else PER_OBJECT
+    hm = mesh_heightmap(b, labeller, exact, labels)
     img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
     out: dict[str, list[np.ndarray]] = {}
 
@@ -349,11 +355,7 @@ def policy_samples(
     sampled candidates ranks well, but its CEM climbs to the grasps it over-scores (jaw
     precision at 0.5 was 0.27), and those are the ones it executes. ``labels``: on the
     object's mesh or by rollouts (:func:`rollout_labels`), as :data:`LABEL_SOURCES` says."""
-    by_rollout = labels == "rollout"
-    hm = None
-    if not by_rollout:
-        exact = exact if exact is not None else b.observe_with_truth(noisy=False)
-        hm = labeller.planner.heightmap(exact)
+    hm = mesh_heightmap(b, labeller, exact, labels)
     img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
     out: dict[str, list[np.ndarray]] = {}
     for o, mask in sampling_masks(obs, "learned"):
@@ -1080,10 +1082,10 @@ def evaluate(
     S = arrays.get(f"{prefix}_scalars", np.zeros((0, gq.N_SCALARS[kind])))
     p = predict(policy.net, X, S)
     metrics = classification(p, y)
-    r = {k: np.concatenate(v) for k, v in by_rollout.items()}
-    yr = r.get(f"{prefix}_label", np.zeros(0))
+    rolled = {k: np.concatenate(v) for k, v in by_rollout.items()}
+    yr = rolled.get(f"{prefix}_label", np.zeros(0))
     if len(yr):
-        pr = predict(policy.net, r[f"{prefix}_crops"], r[f"{prefix}_scalars"])
+        pr = predict(policy.net, rolled[f"{prefix}_crops"], rolled[f"{prefix}_scalars"])
         on_rollouts = {**classification(pr, yr), "samples": int(len(yr))}
         on_rollouts["positive_fraction"] = round(float(np.mean(yr)), 4)
         on_rollouts["scenes"] = min(count, ROLLOUT_LABEL_SCENES)
