@@ -269,13 +269,17 @@ def scene_samples(
     exact=None,
     masks: str = "true",
     labels: str = "mesh",
+    kinds: tuple[str, ...] = ("pj", "suction"),
 ) -> dict[str, list[np.ndarray]]:
-    """Labelled crops of one scene: ``{name: [array per object]}`` for both kinds (jaw
-    negatives thinned to ``negative_keep``). ``exact``: the noise-free observation of
+    """Labelled crops of one scene: ``{name: [array per object]}`` for the ``kinds`` asked
+    (jaw negatives thinned to ``negative_keep``). ``exact``: the noise-free observation of
     the same state (rendered if not given). ``masks``: where the candidates are sampled,
     as :func:`sampling_masks` says. ``labels``: ``"mesh"`` or ``"rollout"``
     (:data:`LABEL_SOURCES`; ``per_object`` defaults to :data:`PER_OBJECT`, by rollout to
-    :data:`ROLLOUT_PER_OBJECT`, and then no negative is thinned: each label is paid for)."""
+    :data:`ROLLOUT_PER_OBJECT`, and then no negative is thinned: each label is paid for).
+    A kind left out is still sampled and its random draws made, so the other kind's
+    candidates and labels are those of a scene sampled for both; only its labelling (the
+    expensive part: mesh checks or rollouts) is skipped."""
     by_rollout = labels == "rollout"
     if per_object is None:
         per_object = ROLLOUT_PER_OBJECT if by_rollout else PER_OBJECT
@@ -293,19 +297,24 @@ def scene_samples(
         jaws = gq.sample_jaw_candidates(img, geom, n_s, rng)
         jaws = gq.JawCandidates.concat([jaws, _perturbed(img, geom, jaws, n_p, rng)])
         if len(jaws):
-            q = label_candidates(b, img, jaws, o, hm, labeller, int(rng.integers(2**31)), labels)
-            if not by_rollout:
-                keep = (q >= LABEL_THRESHOLD) | (rng.random(len(q)) < negative_keep)
-                jaws, q = jaws.take(np.flatnonzero(keep)), q[keep]
-            crops, scal = gq.jaw_inputs(img, jaws)
-            add("pj", crops, scal, q, o.id)
+            label_seed = int(rng.integers(2**31))
+            thin = None if by_rollout else rng.random(len(jaws))
+            if "pj" in kinds:
+                q = label_candidates(b, img, jaws, o, hm, labeller, label_seed, labels)
+                if thin is not None:
+                    keep = (q >= LABEL_THRESHOLD) | (thin < negative_keep)
+                    jaws, q = jaws.take(np.flatnonzero(keep)), q[keep]
+                crops, scal = gq.jaw_inputs(img, jaws)
+                add("pj", crops, scal, q, o.id)
         n_s, n_p = per_object["suction"]
         cups = gq.sample_suction_candidates(img, geom, n_s, rng)
         cups = gq.SuctionCandidates.concat([cups, _perturbed(img, geom, cups, n_p, rng)])
         if len(cups):
-            q = label_candidates(b, img, cups, o, hm, labeller, int(rng.integers(2**31)), labels)
-            crops, scal = gq.suction_inputs(img, cups)
-            add("suction", crops, scal, q, o.id)
+            label_seed = int(rng.integers(2**31))
+            if "suction" in kinds:
+                q = label_candidates(b, img, cups, o, hm, labeller, label_seed, labels)
+                crops, scal = gq.suction_inputs(img, cups)
+                add("suction", crops, scal, q, o.id)
     return out
 
 
@@ -1027,15 +1036,18 @@ def evaluate(
     by_rollout: dict[str, list[np.ndarray]] = {}
     for i, b, obs in ds.scenes(count, seed, "test", objects=objects):
         exact = b.observe_with_truth(noisy=False)
-        samples = scene_samples(b, obs, i, seed, labeller, negative_keep=1.0, exact=exact)
+        one = (prefix,)  # label only the kind evaluated
+        samples = scene_samples(
+            b, obs, i, seed, labeller, negative_keep=1.0, exact=exact, kinds=one
+        )
         if i < ROLLOUT_LABEL_SCENES:  # what the loop counts, on the loop's masks
-            more = scene_samples(b, obs, i, seed, labeller, masks="learned", labels="rollout")
+            more = scene_samples(
+                b, obs, i, seed, labeller, masks="learned", labels="rollout", kinds=one
+            )
             for k, v in more.items():
-                if k.startswith(prefix + "_"):
-                    by_rollout.setdefault(k, []).extend(v)
+                by_rollout.setdefault(k, []).extend(v)
         for k, v in samples.items():
-            if k.startswith(prefix + "_"):
-                parts.setdefault(k, []).extend(v)
+            parts.setdefault(k, []).extend(v)
         # plans on the visible objects (timed), and rollouts on a few of them
         gt = obs.ground_truth
         visible = sorted(
