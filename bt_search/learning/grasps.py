@@ -248,9 +248,11 @@ def _perturbed(img, geom, base, n: int, rng):
     return perturb(img, geom, base, pick, rng, gq.CEMSettings())
 
 
-def _add(out: dict[str, list[np.ndarray]], prefix, crops, scal, q, oid, index) -> None:
-    """Append one object's labelled samples to a scene's ``out`` arrays."""
+def _add(out: dict[str, list[np.ndarray]], prefix, crops, scal, q, oid, index, masks) -> None:
+    """Append one object's labelled samples to a scene's ``out`` arrays (``masks``: the
+    segment's mask on each crop, :func:`gq.mask_inputs`, stored as 0..255)."""
     out.setdefault(f"{prefix}_crops", []).append(crops.astype(np.float16))
+    out.setdefault(f"{prefix}_masks", []).append(np.rint(masks * 255).astype(np.uint8))
     out.setdefault(f"{prefix}_scalars", []).append(scal.astype(np.float32))
     out.setdefault(f"{prefix}_quality", []).append(q.astype(np.float32))
     out.setdefault(f"{prefix}_label", []).append((q >= LABEL_THRESHOLD).astype(np.uint8))
@@ -287,8 +289,8 @@ def scene_samples(
     img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
     out: dict[str, list[np.ndarray]] = {}
 
-    def add(prefix, crops, scal, q, oid):
-        _add(out, prefix, crops, scal, q, oid, index)
+    def add(prefix, crops, scal, q, oid, cand, mask):
+        _add(out, prefix, crops, scal, q, oid, index, gq.mask_inputs(img, cand, mask))
 
     for o, mask in sampling_masks(obs, masks):
         rng = np.random.default_rng([int(seed), int(index), int(o.id), 0x64A5])
@@ -305,7 +307,7 @@ def scene_samples(
                     keep = (q >= LABEL_THRESHOLD) | (thin < negative_keep)
                     jaws, q = jaws.take(np.flatnonzero(keep)), q[keep]
                 crops, scal = gq.jaw_inputs(img, jaws)
-                add("pj", crops, scal, q, o.id)
+                add("pj", crops, scal, q, o.id, jaws, mask)
         n_s, n_p = per_object["suction"]
         cups = gq.sample_suction_candidates(img, geom, n_s, rng)
         cups = gq.SuctionCandidates.concat([cups, _perturbed(img, geom, cups, n_p, rng)])
@@ -314,7 +316,7 @@ def scene_samples(
             if "suction" in kinds:
                 q = label_candidates(b, img, cups, o, hm, labeller, label_seed, labels)
                 crops, scal = gq.suction_inputs(img, cups)
-                add("suction", crops, scal, q, o.id)
+                add("suction", crops, scal, q, o.id, cups, mask)
     return out
 
 
@@ -389,7 +391,7 @@ def policy_samples(
                 crops, scal = gq.jaw_inputs(img, c)
             else:
                 crops, scal = gq.suction_inputs(img, c)
-            _add(out, prefix, crops, scal, ql, o.id, index)
+            _add(out, prefix, crops, scal, ql, o.id, index, gq.mask_inputs(img, c, mask))
     return out
 
 
@@ -405,6 +407,7 @@ def _empty(prefix: str) -> dict[str, np.ndarray]:
     s = gq.N_SCALARS["gqcnn-pj" if prefix == "pj" else "gqcnn-suction"]
     return {
         f"{prefix}_crops": np.zeros((0, gq.CROP, gq.CROP), np.float16),
+        f"{prefix}_masks": np.zeros((0, gq.CROP, gq.CROP), np.uint8),
         f"{prefix}_scalars": np.zeros((0, s), np.float32),
         f"{prefix}_quality": np.zeros(0, np.float32),
         f"{prefix}_label": np.zeros(0, np.uint8),

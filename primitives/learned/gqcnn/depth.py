@@ -109,6 +109,27 @@ class DepthImage:
         return (z_min - self.T[2, 3]) / rz
 
 
+def _crop_maps(
+    img: DepthImage,
+    u: np.ndarray,
+    v: np.ndarray,
+    theta: np.ndarray,
+    ref_depth: np.ndarray,
+    crop_metres: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The image pixel (x, y) maps, each (N*CROP, CROP) float32, of aligned crops spanning
+    ``crop_metres`` at camera depth ``ref_depth``, centred on (u, v), x along ``theta``."""
+    n = len(u)
+    scale = img.fx / np.maximum(ref_depth, 0.1) * crop_metres / CROP  # px per crop pixel
+    g = np.arange(CROP, dtype=np.float32) - np.float32((CROP - 1) / 2.0)
+    c = (np.cos(theta) * scale).astype(np.float32)[:, None, None]
+    s = (np.sin(theta) * scale).astype(np.float32)[:, None, None]
+    gx, gy = g[None, None, :], g[None, :, None]  # columns, rows
+    mx = (u.astype(np.float32)[:, None, None] + (gx * c - gy * s)).reshape(n * CROP, CROP)
+    my = (v.astype(np.float32)[:, None, None] + (gx * s + gy * c)).reshape(n * CROP, CROP)
+    return mx, my
+
+
 def crops_at(
     img: DepthImage,
     u: np.ndarray,
@@ -123,18 +144,34 @@ def crops_at(
     n = len(u)
     if n == 0:
         return np.zeros((0, CROP, CROP), np.float32)
-    scale = img.fx / np.maximum(ref_depth, 0.1) * crop_metres / CROP  # px per crop pixel
-    g = np.arange(CROP, dtype=np.float32) - np.float32((CROP - 1) / 2.0)
-    c = (np.cos(theta) * scale).astype(np.float32)[:, None, None]
-    s = (np.sin(theta) * scale).astype(np.float32)[:, None, None]
-    gx, gy = g[None, None, :], g[None, :, None]  # columns, rows
-    mx = (u.astype(np.float32)[:, None, None] + (gx * c - gy * s)).reshape(n * CROP, CROP)
-    my = (v.astype(np.float32)[:, None, None] + (gx * s + gy * c)).reshape(n * CROP, CROP)
+    mx, my = _crop_maps(img, u, v, theta, ref_depth, crop_metres)
     d = cv2.remap(img.depth, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     d = d.reshape(n, CROP, CROP)
     d -= ref_depth.astype(np.float32)[:, None, None]
     d *= np.float32(1.0 / DEPTH_SCALE)
     return np.clip(d, -3.0, 3.0, out=d)
+
+
+def mask_crops_at(
+    img: DepthImage,
+    mask: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    theta: np.ndarray,
+    ref_depth: np.ndarray,
+    crop_metres: float,
+) -> np.ndarray:
+    """The object's ``mask`` (H,W) cut on the same aligned squares as :func:`crops_at`
+    (N,CROP,CROP) float32 in [0, 1] (bilinear: 0.5 on the mask's edge; 0 outside the image):
+    where the segment lies relative to the gripper, which the depth alone leaves to guess
+    where objects touch."""
+    n = len(u)
+    if n == 0:
+        return np.zeros((0, CROP, CROP), np.float32)
+    mx, my = _crop_maps(img, u, v, theta, ref_depth, crop_metres)
+    m = np.asarray(mask, dtype=bool).astype(np.float32)
+    out = cv2.remap(m, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return np.clip(out.reshape(n, CROP, CROP), 0.0, 1.0)
 
 
 def crop_metres_grid(crop_metres: float) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from primitives.learned.gqcnn.depth import CROP_METRES, DEPTH_SCALE, DepthImage, crops_at
+from primitives.learned.gqcnn.depth import (
+    CROP_METRES,
+    DEPTH_SCALE,
+    DepthImage,
+    crops_at,
+    mask_crops_at,
+)
 from primitives.learned.gqcnn.sampler import MAX_TILT, JawCandidates, SuctionCandidates
 
 KINDS = ("gqcnn-pj", "gqcnn-suction")
@@ -102,3 +108,15 @@ def suction_inputs(img: DepthImage, c: SuctionCandidates) -> tuple[np.ndarray, n
     theta, tilt = suction_frame_angle(img, c.approach)
     crops = crops_at(img, c.u, c.v, theta, c.depth, CROP_METRES["gqcnn-suction"])
     return crops, (tilt / MAX_TILT)[:, None].astype(np.float32)
+
+
+def mask_inputs(
+    img: DepthImage, c: JawCandidates | SuctionCandidates, mask: np.ndarray
+) -> np.ndarray:
+    """The segment's ``mask`` (H,W) cut on each candidate's crop square (N,CROP,CROP)
+    float32 in [0, 1]: the second input channel of a network trained with masks
+    (``channels = 2``), aligned with :func:`jaw_inputs` / :func:`suction_inputs`."""
+    if isinstance(c, JawCandidates):
+        return mask_crops_at(img, mask, c.u, c.v, c.theta, c.depth, CROP_METRES["gqcnn-pj"])
+    theta, _ = suction_frame_angle(img, c.approach)
+    return mask_crops_at(img, mask, c.u, c.v, theta, c.depth, CROP_METRES["gqcnn-suction"])
