@@ -302,6 +302,18 @@ def test_train_takes_several_grasps_data_sets_of_one_object_set(tmp_path, capsys
     assert main(argv) == 2 and "one --data" in capsys.readouterr().err
     argv = ["data", "segmentation", "--count", "1", "--from-policy", "--out", str(tmp_path / "s")]
     assert main(argv) == 2 and "--from-policy is for grasps data" in capsys.readouterr().err
+    # --inputs is for the GQ-CNNs; a mask channel needs data that stored the masks
+    argv = ["train", "segmenter", "--data", str(base), "--out", "x.pt", "--inputs", "depth"]
+    assert main(argv) == 2 and "--inputs is for the GQ-CNNs" in capsys.readouterr().err
+    assert ds.read_shards(mined)["pj_masks"].shape == ds.read_shards(mined)["pj_crops"].shape
+    old = tmp_path / "old"
+    arrays = {k: v for k, v in ds.read_shards(mined).items() if not k.endswith("_masks")}
+    ds.write_shard(old, 0, arrays)
+    (old / "meta.json").write_text((mined / "meta.json").read_text())
+    argv = ["train", "gqcnn-pj", "--data", str(old), "--out", str(tmp_path / "m.pt")]
+    assert main([*argv, "--inputs", "depth+mask"]) == 2
+    err = capsys.readouterr().err
+    assert "--inputs depth+mask: the data set has no pj_masks" in err and "\n" not in err.strip()
 
 
 def _episode_bench(tmp_path, split: str, digest: str, n: int = 400, perception: str = "image"):

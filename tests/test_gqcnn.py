@@ -14,7 +14,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from bt_search.errors import SearchError  # noqa: E402
+from bt_search.errors import SearchError, UsageError  # noqa: E402
 from bt_search.learning import data as ds  # noqa: E402
 from bt_search.learning import grasps  # noqa: E402
 from bt_search.run import planning  # noqa: E402
@@ -56,6 +56,37 @@ def test_grasp_data_is_deterministic(scene_backend):
     np.testing.assert_array_equal(
         a["suction_label"], (a["suction_quality"] >= grasps.LABEL_THRESHOLD).astype(np.uint8)
     )
+    # the segment's mask on each crop: a suction point lies inside its segment, a jaw's
+    # centre (between the fingers, on the object) nearly always; the rim of a crop rarely
+    c = gq.CROP // 2
+    for p, inside in (("suction", 0.99), ("pj", 0.8)):
+        m = a[f"{p}_masks"]
+        assert m.shape == a[f"{p}_crops"].shape and m.dtype == np.uint8
+        centre = m[:, c - 1 : c + 1, c - 1 : c + 1].mean(axis=(1, 2)) / 255
+        assert (centre > 0.5).mean() >= inside, (p, (centre > 0.5).mean())
+        assert m.mean() / 255 < 0.9 and m.max() == 255
+
+
+def test_mask_crops_share_the_depth_crops_squares():
+    """A raised square seen in a rotated, scaled depth crop sits where its mask's crop
+    is: the two channels of a crop are aligned pixel for pixel."""
+    H = W = 160
+    depth = np.full((H, W), 0.70, np.float32)
+    mask = np.zeros((H, W), bool)
+    mask[60:100, 70:95] = True
+    depth[mask] = 0.66
+    K = np.array([[500.0, 0, W / 2], [0, 500.0, H / 2], [0, 0, 1]])
+    img = gq.DepthImage(depth, K, np.eye(4))
+    u, v = np.array([80.0, 75.0]), np.array([85.0, 62.0])
+    theta, ref = np.array([0.7, -1.2]), np.array([0.66, 0.66])
+    d = gq.crops_at(img, u, v, theta, ref, 0.08)
+    m = gq.mask_crops_at(img, mask, u, v, theta, ref, 0.08)
+    assert m.shape == d.shape and m.min() >= 0.0 and m.max() <= 1.0
+    for k in range(2):
+        raised, masked = d[k] < 0.65, m[k] > 0.5  # the square: 0, the floor: +1.33
+        iou = (raised & masked).sum() / (raised | masked).sum()
+        assert masked.sum() > 30 and iou > 0.9, (k, iou)
+    assert len(gq.mask_crops_at(img, mask, u[:0], v[:0], theta[:0], ref[:0], 0.08)) == 0
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -103,6 +134,36 @@ def test_training_lowers_the_loss_and_learns_the_labels():
         accuracy.append(metrics["history"][-1]["balanced_accuracy"])
     assert max(ratios) < 0.8 and float(np.mean(ratios)) < 0.5, ratios
     assert min(accuracy) > 0.8, accuracy
+
+
+def test_a_mask_channel_is_seen_when_asked_for():
+    """Labels that only the mask channel carries (the depth is noise): a network trained
+    with ``inputs="depth+mask"`` learns them and one trained on the depth cannot; the
+    two-channel checkpoint loads as a policy that stacks the channels itself."""
+    kind = "gqcnn-pj"
+    rng = np.random.default_rng(3)
+    n = 600
+    data = _synthetic(kind, n, 3)
+    data["pj_crops"] = rng.normal(0, 0.3, (n, gq.CROP, gq.CROP)).astype(np.float16)
+    y = data["pj_label"].astype(bool)
+    masks = np.zeros((n, gq.CROP, gq.CROP), np.uint8)
+    masks[:, :, :16] = 255  # the segment on the left half ...
+    masks[y] = 0
+    masks[y, 8:24, 8:24] = 255  # ... or a square in the middle for the good ones
+    data["pj_masks"] = masks
+    acc = {}
+    for inputs in ("depth", "depth+mask"):
+        net, config, metrics = grasps.fit(
+            kind, data, epochs=3, seed=0, threads=1, settings={"batch": 64, "inputs": inputs}
+        )
+        acc[inputs] = metrics["history"][-1]["balanced_accuracy"]
+    assert acc["depth+mask"] > 0.9 and acc["depth"] < 0.7, acc
+    assert config == {"width": 16, "hidden": 128, "channels": 2}
+    assert gq.channels_of(net) == 2
+    X = grasps.network_inputs(data, "pj", "depth+mask")
+    assert X.shape == (n, 2, gq.CROP, gq.CROP)
+    with pytest.raises(UsageError, match="no pj_masks"):
+        grasps.network_inputs({"pj_crops": data["pj_crops"]}, "pj", "depth+mask")
 
 
 def test_rollout_calibration_recovers_platt_parameters():

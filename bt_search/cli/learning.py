@@ -6,6 +6,7 @@ bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --
                [--behaviour B] [--model FILE] [--perception P] (selector)
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR
                 [--data DIR (GQ-CNNs, selector)] --out FILE [--epochs E] [--device D] [--seed S]
+                [--inputs depth|depth+mask (GQ-CNNs)]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true | --episodes RUN...]
 bt-search eval {segmenter,...,occupancy,selector} [--count N] [--seed S]
                [--checkpoint FILE] [--objects SET] [--json]
@@ -107,10 +108,15 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"train {args.model}: one --data (several are for the GQ-CNNs: a sampled set "
             "and one mined with --from-policy; and for the selector: rounds of its data)"
         )
+    extra = {}
+    if args.inputs is not None:
+        if args.model not in ("gqcnn-pj", "gqcnn-suction"):
+            raise UsageError(f"train {args.model}: --inputs is for the GQ-CNNs")
+        extra["inputs"] = args.inputs
     data = [Path(d) for d in args.data] if len(args.data) > 1 else Path(args.data[0])
     unpin_torch_for_training()  # before torch loads: training runs this CPU's fast kernels
     metrics = model_module(args.model).train(
-        args.model, data, Path(args.out), args.epochs, args.device, args.seed
+        args.model, data, Path(args.out), args.epochs, args.device, args.seed, **extra
     )
     print(json.dumps(metrics))
     print(f"wrote {args.out}", file=sys.stderr)
@@ -264,6 +270,12 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         metavar="RUN",
         help="with --calibrate: fit on the grasps that image-only benches RUN (training-split "
         "heaps, made with FILE as it is) executed, instead of first-look rollouts",
+    )
+    t.add_argument(
+        "--inputs",
+        choices=("depth", "depth+mask"),
+        help="GQ-CNNs: what the network sees on each candidate's crop: the depth (the "
+        "default) or the depth and the segment's mask (data made since grasps data store it)",
     )
     t.add_argument("--epochs", type=int_arg("--epochs", minimum=1), metavar="E")
     t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

@@ -114,7 +114,15 @@ episodes)."""
 MASK_SOURCES = ("learned", "true")
 ROLLOUT_MIN_AREA = 200  # visible pixels of an object (or segment) that rollouts plan on
 TRAIN_THREADS = 1  # on the shared 2-core machine one thread trained 2.6x faster than two
-TRAIN = {"epochs": 8, "batch": 256, "lr": 2e-3, "weight_decay": 1e-4, "width": 16, "hidden": 128}
+TRAIN = {
+    "epochs": 8,
+    "batch": 256,
+    "lr": 2e-3,
+    "weight_decay": 1e-4,
+    "width": 16,
+    "hidden": 128,
+    "inputs": "depth",
+}
 
 
 # --------------------------------------------------------------------------------------
@@ -548,7 +556,7 @@ def fit(
     cfg = {**TRAIN, **(settings or {})}
     p = KIND_PREFIX[kind]
     dev = ds.torch_setup(seed, device, threads)
-    X = np.asarray(arrays[f"{p}_crops"])  # float16: converted batch by batch
+    X = network_inputs(arrays, p, cfg["inputs"])  # float16: converted batch by batch
     S = np.asarray(arrays[f"{p}_scalars"], dtype=np.float32)
     Y = np.asarray(arrays[f"{p}_label"], dtype=np.int64)
     scene = np.asarray(arrays[f"{p}_scene"])
@@ -570,6 +578,8 @@ def fit(
     neg = max(1, len(tr) - int(Y[tr].sum()))
     weight = torch.tensor([len(tr) / (2 * neg), len(tr) / (2 * pos)], dtype=torch.float32)
     config = {"width": int(cfg["width"]), "hidden": int(cfg["hidden"])}
+    if gq.INPUTS[cfg["inputs"]] != 1:  # a depth-only checkpoint's config stays as it was
+        config["channels"] = gq.INPUTS[cfg["inputs"]]
     net = gq.make_network(kind, **config).to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     steps = max(1, epochs * math.ceil(len(tr) / cfg["batch"]))
@@ -584,7 +594,7 @@ def fit(
         total, seen = 0.0, 0
         for k in range(0, len(order), cfg["batch"]):
             idx = torch.from_numpy(order[k : k + cfg["batch"]])
-            x = _augment(Xt[idx][:, None].float(), kind, rng).to(dev)
+            x = _augment(Xt[idx].float(), kind, rng).to(dev)
             s, y = St[idx].to(dev), Yt[idx].to(dev)
             loss = lossf(net(x, s), y)
             opt.zero_grad()
@@ -612,14 +622,38 @@ def fit(
     return net.cpu(), config, metrics
 
 
+def network_inputs(arrays: dict[str, np.ndarray], prefix: str, inputs: str) -> np.ndarray:
+    """The network input (N,C,CROP,CROP) float16 of a data set's ``prefix`` samples:
+    their depth crops, and for ``inputs`` ``"depth+mask"`` the segment's mask on each
+    (:data:`gq.INPUTS`); UsageError for data made before the masks were stored."""
+    from bt_search.errors import UsageError
+
+    if inputs not in gq.INPUTS:
+        raise UsageError(f"unknown --inputs {inputs!r} (known: {', '.join(gq.INPUTS)})")
+    x = np.asarray(arrays[f"{prefix}_crops"], dtype=np.float16)[:, None]
+    if gq.INPUTS[inputs] == 1:
+        return x
+    masks = arrays.get(f"{prefix}_masks")
+    if masks is None or len(masks) != len(x):
+        raise UsageError(
+            f"--inputs {inputs}: the data set has no {prefix}_masks (made before grasps "
+            "data stored the segment's mask on each crop): generate it again"
+        )
+    m = (np.asarray(masks, dtype=np.float32) / 255.0).astype(np.float16)[:, None]
+    return np.concatenate([x, m], axis=1)
+
+
 def predict(net, X, S, device="cpu", batch: int = 4096) -> np.ndarray:
+    """Probabilities (N,) of inputs ``X`` ((N,C,CROP,CROP) from :func:`network_inputs`, or
+    depth crops (N,CROP,CROP)) and scalars ``S``."""
     import torch
 
+    X = X[:, None] if X.ndim == 3 else X
     net.eval()
     out = []
     with torch.no_grad():
         for k in range(0, len(X), batch):
-            x = torch.from_numpy(np.asarray(X[k : k + batch], np.float32)[:, None]).to(device)
+            x = torch.from_numpy(np.asarray(X[k : k + batch], np.float32)).to(device)
             s = torch.from_numpy(np.asarray(S[k : k + batch], np.float32)).to(device)
             out.append(torch.softmax(net(x, s), dim=1)[:, 1].cpu().numpy())
     return np.concatenate(out) if out else np.zeros(0)
@@ -686,10 +720,17 @@ SCENE_OFFSET = 1_000_000  # scene indices of the n-th data set of a training are
 
 
 def train(
-    kind: str, data: Path | list[Path], out: Path, epochs: int | None, device: str, seed: int
+    kind: str,
+    data: Path | list[Path],
+    out: Path,
+    epochs: int | None,
+    device: str,
+    seed: int,
+    inputs: str = "depth",
 ) -> dict:
     """``bt-search train gqcnn-pj|gqcnn-suction``: fit on one or several grasps data sets
-    (``--data`` repeated: say the sampled set and one mined from the policy), save ``out``."""
+    (``--data`` repeated: say the sampled set and one mined from the policy), save ``out``;
+    ``inputs`` (``--inputs``): what the network sees on each crop (:data:`gq.INPUTS`)."""
     import sys
 
     from primitives.learned.checkpoint import save
@@ -705,6 +746,7 @@ def train(
         device,
         seed,
         threads=TRAIN_THREADS,
+        settings={"inputs": inputs},
         log=lambda s: print(s, file=sys.stderr),
     )
     last = metrics["history"][-1] if metrics["history"] else {}
@@ -732,6 +774,7 @@ def train(
                 else {}
             ),
             "epochs": ep,
+            "inputs": inputs,
             "label_threshold": LABEL_THRESHOLD,
             "metrics": {k: v for k, v in metrics.items() if k != "history"} | last,
             "environment": meta.get("environment"),
@@ -1092,15 +1135,16 @@ def evaluate(
                     rollout_outcomes["image_loop"][1] += int(tried[0][1])
             b.reset(b.heap)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
-    y = arrays.get(f"{prefix}_label", np.zeros(0))
-    X = arrays.get(f"{prefix}_crops", np.zeros((0, gq.CROP, gq.CROP)))
-    S = arrays.get(f"{prefix}_scalars", np.zeros((0, gq.N_SCALARS[kind])))
-    p = predict(policy.net, X, S)
+    arrays = {**_empty(prefix), **arrays}
+    inputs = "depth+mask" if policy.channels == 2 else "depth"
+    y = arrays[f"{prefix}_label"]
+    p = predict(policy.net, network_inputs(arrays, prefix, inputs), arrays[f"{prefix}_scalars"])
     metrics = classification(p, y)
     rolled = {k: np.concatenate(v) for k, v in by_rollout.items()}
     yr = rolled.get(f"{prefix}_label", np.zeros(0))
     if len(yr):
-        pr = predict(policy.net, rolled[f"{prefix}_crops"], rolled[f"{prefix}_scalars"])
+        X = network_inputs(rolled, prefix, inputs)
+        pr = predict(policy.net, X, rolled[f"{prefix}_scalars"])
         on_rollouts = {**classification(pr, yr), "samples": int(len(yr))}
         on_rollouts["positive_fraction"] = round(float(np.mean(yr)), 4)
         on_rollouts["scenes"] = min(count, ROLLOUT_LABEL_SCENES)

@@ -25,11 +25,16 @@ KINDS = ("gqcnn-pj", "gqcnn-suction")
 N_SCALARS = {"gqcnn-pj": 2, "gqcnn-suction": 1}
 
 
-def make_network(kind: str = "gqcnn-pj", width: int = 16, hidden: int = 128):
+INPUTS = {"depth": 1, "depth+mask": 2}
+"""What a GQ-CNN sees on its crop square, by name, and the channels that makes: the
+depth alone (Dex-Net's), or the depth and the segment's mask (:func:`mask_inputs`)."""
+
+
+def make_network(kind: str = "gqcnn-pj", width: int = 16, hidden: int = 128, channels: int = 1):
     """The GQ-CNN: three strided conv layers on the crop (5x5, 3x3, 3x3, each halving the
     resolution: about 0.55 M multiply-adds a crop, for the CPU), a small MLP on the
-    scalars, a joint head of two logits (bad, good). Input ``(crops (B,1,CROP,CROP),
-    scalars (B,S))``."""
+    scalars, a joint head of two logits (bad, good). Input ``(crops (B,channels,CROP,CROP),
+    scalars (B,S))``: ``channels`` 1 (depth) or 2 (depth, mask; :data:`INPUTS`)."""
     import torch
     from torch import nn
 
@@ -40,7 +45,7 @@ def make_network(kind: str = "gqcnn-pj", width: int = 16, hidden: int = 128):
             super().__init__()
             w = int(width)
             self.conv = nn.Sequential(
-                nn.Conv2d(1, w, 5, stride=2, padding=2),
+                nn.Conv2d(int(channels), w, 5, stride=2, padding=2),
                 nn.ReLU(),  # 16x16
                 nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
                 nn.ReLU(),  # 8x8
@@ -71,13 +76,29 @@ def network_factory(kind: str):
     return factory
 
 
+def channels_of(net) -> int:
+    """The input channels of a GQ-CNN made by :func:`make_network` (1 or 2)."""
+    return int(net.conv[0].in_channels)
+
+
+def stacked(crops: np.ndarray, masks: np.ndarray | None) -> np.ndarray:
+    """The network's input (N,C,CROP,CROP) float32 of depth ``crops`` (N,CROP,CROP) and,
+    for a two-channel network, the segment ``masks`` on them (same shape, 0..1)."""
+    x = np.asarray(crops, dtype=np.float32)[:, None]
+    if masks is None:
+        return x
+    return np.concatenate([x, np.asarray(masks, dtype=np.float32)[:, None]], axis=1)
+
+
 def probabilities(net, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
     """The network's probability of success (N,) float64 of each input (crops
-    (N,CROP,CROP), scalars (N,S)), without gradients; uncalibrated."""
+    (N,CROP,CROP), or (N,C,CROP,CROP) from :func:`stacked`; scalars (N,S)), without
+    gradients; uncalibrated."""
     import torch
 
+    x = crops[:, None] if crops.ndim == 3 else crops
     with torch.no_grad():
-        x = torch.from_numpy(np.ascontiguousarray(crops[:, None], dtype=np.float32))
+        x = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
         s = torch.from_numpy(np.ascontiguousarray(scalars, dtype=np.float32))
         p = torch.softmax(net(x, s), dim=1)[:, 1]
     return p.numpy().astype(float)

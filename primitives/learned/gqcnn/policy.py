@@ -24,9 +24,12 @@ from primitives.learned.gqcnn.collision import jaw_clear, suction_clear, tool_ax
 from primitives.learned.gqcnn.depth import DepthImage
 from primitives.learned.gqcnn.network import (
     KINDS,
+    channels_of,
     jaw_inputs,
+    mask_inputs,
     network_factory,
     probabilities,
+    stacked,
     suction_inputs,
 )
 from primitives.learned.gqcnn.sampler import (
@@ -100,6 +103,7 @@ class GQCNNPolicy:
         self.pj_spec = ParallelJawSpec()
         self.suction_spec = SuctionSpec()
         self.cem = CEMSettings()
+        self.channels = channels_of(net)  # 2: the segment's mask is its second channel
         self.last: tuple | None = None  # (image, candidates, qualities, object id)
         cal = self.meta.get("calibration")
         self.calibration = (float(cal[0]), float(cal[1])) if cal and len(cal) == 2 else None
@@ -142,14 +146,18 @@ class GQCNNPolicy:
             return self._plan_jaw(img, geom, object_id, rng, ex, exclude_radius)
         return self._plan_suction(img, geom, object_id, rng, ex, exclude_radius)
 
-    def _scored(self, crops, scal, ok, points, ex, exr) -> np.ndarray:
-        """Network probabilities of the candidates that passed ``ok`` and are not near a
-        failed grasp in ``ex``; -1 for the others."""
+    def _scored(self, img, c, mask, crops, scal, ok, points, ex, exr) -> np.ndarray:
+        """Network probabilities of the candidates ``c`` (their depth ``crops`` and
+        scalars) that passed ``ok`` and are not near a failed grasp in ``ex``; -1 for the
+        others. A two-channel network also sees ``mask`` on each crop."""
         if ex is not None and len(points):
             ok &= ~_near(points, ex, exr)
         q = np.full(len(ok), -1.0)
         if ok.any():
-            q[ok] = self.predict(crops[ok], scal[ok])
+            x = crops[ok]
+            if self.channels == 2:
+                x = stacked(x, mask_inputs(img, c.take(np.flatnonzero(ok)), mask))
+            q[ok] = self.predict(x, scal[ok])
         return q
 
     def _cem(self, cand, q, perturb, score, rng):
@@ -168,24 +176,25 @@ class GQCNNPolicy:
         return cand, q
 
     # -- parallel jaw ---------------------------------------------------------------
-    def _score_jaw(self, img, c: JawCandidates, ex, exr) -> np.ndarray:
+    def _score_jaw(self, img, geom, c: JawCandidates, ex, exr) -> np.ndarray:
         crops, scal = jaw_inputs(img, c)
         ok = jaw_clear(crops, c, self.pj_spec)
-        return self._scored(crops, scal, ok, img.point(c.u, c.v, c.depth), ex, exr)
+        points = img.point(c.u, c.v, c.depth)
+        return self._scored(img, c, geom.mask, crops, scal, ok, points, ex, exr)
 
     def _plan_jaw(self, img, geom, object_id, rng, ex, exr):
         spec = self.pj_spec
         cand = sample_jaw_candidates(img, geom, self.cem.initial, rng, spec)
         if len(cand) == 0:
             return None, "no antipodal pair on the object's mask fits the gripper"
-        q = self._score_jaw(img, cand, ex, exr)
+        q = self._score_jaw(img, geom, cand, ex, exr)
         if (q < 0).all():
             return None, f"all {len(cand)} sampled jaw grasps collide or were tried before"
         cand, q = self._cem(
             cand,
             q,
             lambda c, pick, f: perturb_jaws(img, geom, c, pick, rng, self.cem, f, spec),
-            lambda c: self._score_jaw(img, c, ex, exr),
+            lambda c: self._score_jaw(img, geom, c, ex, exr),
             rng,
         )
         self.last = (img, cand, q, int(object_id))
@@ -211,11 +220,11 @@ class GQCNNPolicy:
         return [self.grasp_of(int(i), last) for i in order if q[i] >= 0]
 
     # -- suction ----------------------------------------------------------------------
-    def _score_suction(self, img, c: SuctionCandidates, ex, exr) -> np.ndarray:
+    def _score_suction(self, img, geom, c: SuctionCandidates, ex, exr) -> np.ndarray:
         crops, scal = suction_inputs(img, c)
         ok = suction_clear(crops, scal[:, 0] * MAX_TILT, self.suction_spec)
         ok[ok] = tool_axis_clear(img, c.points[ok], c.approach[ok], self.suction_spec)
-        return self._scored(crops, scal, ok, c.points, ex, exr)
+        return self._scored(img, c, geom.mask, crops, scal, ok, c.points, ex, exr)
 
     def _plan_suction(self, img, geom, object_id, rng, ex, exr):
         cand = sample_suction_candidates(img, geom, self.cem.initial, rng)
@@ -225,14 +234,14 @@ class GQCNNPolicy:
                 "no point of the object's mask faces within "
                 f"{math.degrees(MAX_TILT):.0f}° of the camera",
             )
-        q = self._score_suction(img, cand, ex, exr)
+        q = self._score_suction(img, geom, cand, ex, exr)
         if (q < 0).all():
             return None, f"all {len(cand)} sampled suction points are blocked or were tried before"
         cand, q = self._cem(
             cand,
             q,
             lambda c, pick, f: perturb_suction(img, geom, c, pick, rng, self.cem, f),
-            lambda c: self._score_suction(img, c, ex, exr),
+            lambda c: self._score_suction(img, geom, c, ex, exr),
             rng,
         )
         self.last = (img, cand, q, int(object_id))
