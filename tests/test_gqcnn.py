@@ -166,6 +166,37 @@ def test_a_mask_channel_is_seen_when_asked_for():
         grasps.network_inputs({"pj_crops": data["pj_crops"]}, "pj", "depth+mask")
 
 
+def test_a_two_channel_policy_scores_its_candidates_with_their_masks(tmp_path):
+    """A checkpoint of two channels plans on a box seen from above: every candidate it
+    scored got the network's probability of its depth crop stacked with the segment's
+    mask cut on the same square."""
+    torch.manual_seed(1)
+    H, W = 120, 160
+    depth = np.full((H, W), 0.70, np.float32)
+    mask = np.zeros((H, W), bool)
+    mask[45:75, 60:100] = True  # a 5 cm high box, about 4 x 5 cm
+    depth[mask] = 0.65
+    K = np.array([[500.0, 0, W / 2], [0, 500.0, H / 2], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down from 0.7 m
+    T[2, 3] = 0.7
+    for kind in KINDS:
+        net = gq.make_network(kind, channels=2).eval()
+        config = {"width": 16, "hidden": 128, "channels": 2}
+        path = checkpoint.save(tmp_path / f"{kind}.pt", kind, config, net.state_dict(), {})
+        policy = gq.load_gqcnn(path, kind)
+        assert policy.channels == 2
+        g, why = policy.plan(depth, K, T, mask, 3, 0.0, seed=0)
+        assert g is not None, why
+        img, cand, q, _ = policy.last
+        scored = np.flatnonzero(q >= 0)
+        assert len(scored) > 10
+        c = cand.take(scored)
+        crops, scal = (gq.jaw_inputs if kind == "gqcnn-pj" else gq.suction_inputs)(img, c)
+        x = gq.stacked(crops, gq.mask_inputs(img, c, mask))
+        np.testing.assert_allclose(q[scored], policy.predict(x, scal), rtol=1e-6)
+
+
 def test_rollout_calibration_recovers_platt_parameters():
     rng = np.random.default_rng(0)
     p = rng.uniform(0.01, 0.99, 4000)

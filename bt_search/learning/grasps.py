@@ -1163,6 +1163,7 @@ def evaluate(
         "seed": seed,
         "objects": objects,
         "checkpoint": str(path),
+        "inputs": inputs,
         "rollouts": {
             name: {"n": v[0], "success_rate": round(v[1] / v[0], 3) if v[0] else None}
             for name, v in rollout_outcomes.items()

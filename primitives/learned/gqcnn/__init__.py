@@ -12,9 +12,10 @@ policy), one concept a module:
   :class:`JawCandidates`, :class:`SuctionCandidates`, ``MAX_TILT``);
 - :mod:`.collision`: cheap depth-based collision checks that drop candidates before
   scoring (:func:`jaw_clear`, :func:`suction_clear`, :func:`tool_axis_clear`);
-- :mod:`.network`: the quality function: the torch network, its inputs per candidate and
-  its probability of success (:func:`make_network`, :func:`jaw_inputs`,
-  :func:`suction_inputs`, :func:`~.network.probabilities`);
+- :mod:`.network`: the quality function: the torch network, its inputs per candidate (the
+  depth crop, and for a two-channel network the segment's mask on it) and its
+  probability of success (:func:`make_network`, :func:`jaw_inputs`,
+  :func:`suction_inputs`, :func:`mask_inputs`, :func:`~.network.probabilities`);
 - :mod:`.calibration`: Platt scaling of those probabilities against rollouts
   (:func:`calibrated`);
 - :mod:`.policy`: the CEM policy that uses them all (:class:`GQCNNPolicy`, its

@@ -1,6 +1,8 @@
 """The grasp quality function: the torch GQ-CNN (:func:`make_network`), the inputs it
 is given for each candidate (:func:`jaw_inputs`, :func:`suction_inputs`: an aligned depth
-crop and a few scalars) and its probability of success (:func:`probabilities`).
+crop and a few scalars; for a network of two channels, :data:`INPUTS`, also the segment's
+mask on the same square, :func:`mask_inputs`) and its probability of success
+(:func:`probabilities`).
 
 Separate from the sampler and the policy (as in Berkeley's gqcnn, where the quality
 function is its own object): training (``bt_search.learning.grasps``) builds the same
