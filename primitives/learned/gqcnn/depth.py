@@ -109,17 +109,23 @@ class DepthImage:
         return (z_min - self.T[2, 3]) / rz
 
 
-def _crop_maps(
+def _cut(
+    image: np.ndarray,
     img: DepthImage,
     u: np.ndarray,
     v: np.ndarray,
     theta: np.ndarray,
     ref_depth: np.ndarray,
     crop_metres: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The image pixel (x, y) maps, each (N*CROP, CROP) float32, of aligned crops spanning
-    ``crop_metres`` at camera depth ``ref_depth``, centred on (u, v), x along ``theta``."""
+    border: int,
+) -> np.ndarray:
+    """``image`` (H,W float32, in ``img``'s pixels) sampled bilinearly on aligned squares
+    (N,CROP,CROP) float32: each spans ``crop_metres`` at camera depth ``ref_depth``,
+    centred on pixel (u, v), its x axis along image angle ``theta``; outside the image as
+    ``border`` (an OpenCV border mode; constant: 0) says."""
     n = len(u)
+    if n == 0:
+        return np.zeros((0, CROP, CROP), np.float32)
     scale = img.fx / np.maximum(ref_depth, 0.1) * crop_metres / CROP  # px per crop pixel
     g = np.arange(CROP, dtype=np.float32) - np.float32((CROP - 1) / 2.0)
     c = (np.cos(theta) * scale).astype(np.float32)[:, None, None]
@@ -127,7 +133,8 @@ def _crop_maps(
     gx, gy = g[None, None, :], g[None, :, None]  # columns, rows
     mx = (u.astype(np.float32)[:, None, None] + (gx * c - gy * s)).reshape(n * CROP, CROP)
     my = (v.astype(np.float32)[:, None, None] + (gx * s + gy * c)).reshape(n * CROP, CROP)
-    return mx, my
+    out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=border, borderValue=0.0)
+    return out.reshape(n, CROP, CROP)
 
 
 def crops_at(
@@ -141,12 +148,7 @@ def crops_at(
     """Aligned crops (N,CROP,CROP) float32: depth sampled on a ``crop_metres`` square
     centred on pixel (u, v), x axis along image angle ``theta``, minus ``ref_depth`` and
     divided by DEPTH_SCALE (positive = farther from the camera, i.e. lower)."""
-    n = len(u)
-    if n == 0:
-        return np.zeros((0, CROP, CROP), np.float32)
-    mx, my = _crop_maps(img, u, v, theta, ref_depth, crop_metres)
-    d = cv2.remap(img.depth, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    d = d.reshape(n, CROP, CROP)
+    d = _cut(img.depth, img, u, v, theta, ref_depth, crop_metres, cv2.BORDER_REPLICATE)
     d -= ref_depth.astype(np.float32)[:, None, None]
     d *= np.float32(1.0 / DEPTH_SCALE)
     return np.clip(d, -3.0, 3.0, out=d)
@@ -165,13 +167,9 @@ def mask_crops_at(
     (N,CROP,CROP) float32 in [0, 1] (bilinear: 0.5 on the mask's edge; 0 outside the image):
     where the segment lies relative to the gripper, which the depth alone leaves to guess
     where objects touch."""
-    n = len(u)
-    if n == 0:
-        return np.zeros((0, CROP, CROP), np.float32)
-    mx, my = _crop_maps(img, u, v, theta, ref_depth, crop_metres)
     m = np.asarray(mask, dtype=bool).astype(np.float32)
-    out = cv2.remap(m, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    return np.clip(out.reshape(n, CROP, CROP), 0.0, 1.0)
+    out = _cut(m, img, u, v, theta, ref_depth, crop_metres, cv2.BORDER_CONSTANT)
+    return np.clip(out, 0.0, 1.0)
 
 
 def crop_metres_grid(crop_metres: float) -> tuple[np.ndarray, np.ndarray]:
