@@ -316,7 +316,9 @@ def test_train_takes_several_grasps_data_sets_of_one_object_set(tmp_path, capsys
     assert "--inputs depth+mask: the data set has no pj_masks" in err and "\n" not in err.strip()
 
 
-def _episode_bench(tmp_path, split: str, digest: str, n: int = 400, perception: str = "image"):
+def _episode_bench(
+    tmp_path, split: str, digest: str, n: int = 400, perception: str = "image", cem=None
+):
     """A hand-made bench of image-only episodes on a real heap file of ``split``: suction
     steps whose lifts follow a known Platt map of the raw score."""
     import gzip
@@ -341,7 +343,9 @@ def _episode_bench(tmp_path, split: str, digest: str, n: int = 400, perception: 
     rec = {"tree": "t", "tree_file": "t.yaml", "index": 0, "heap_file": str(heaps),
            "steps": steps, "backend_options": {"perception": perception},
            "models": {"gqcnn-suction": digest}}  # fmt: skip
-    run = tmp_path / f"run_{split}_{perception}_{digest[:4]}"
+    if cem is not None:  # what a bench records under BT_SEARCH_CEM
+        rec["models"]["gqcnn-cem"] = cem
+    run = tmp_path / f"run_{split}_{perception}_{digest[:4]}{'_' + cem if cem else ''}"
     run.mkdir()
     with gzip.open(run / "results.jsonl.gz", "wt") as f:
         f.write(js.dumps(rec) + "\n")

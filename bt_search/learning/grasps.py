@@ -900,7 +900,7 @@ def calibrate(
     score promises more than a score does (on the loop's hardest objects, a chosen grasp of
     0.15-0.3 lifted 3-5% of the time); every mask, not the most visible few, because the
     thresholds decide on the hard ones. Sets ``policy.calibration``; returns it with the
-    rollout count."""
+    rollout count (and the CEM size, where ``BT_SEARCH_CEM`` set the policy's)."""
     policy.calibration = None
     rows: list[tuple[float, bool]] = []
     for i, b, obs in ds.scenes(count, seed, "train", objects=objects):
@@ -913,7 +913,10 @@ def calibrate(
     a, bias = fit_calibration(rows) if len(rows) >= 20 else (1.0, 0.0)
     if a > 0:
         policy.calibration = (a, bias)
+    # planned with a size BT_SEARCH_CEM set: the calibration holds for that size
+    cem = {"cem": policy.cem.recorded} if gq.cem_override() is not None else {}
     return {
+        **cem,
         "calibration": list(policy.calibration) if policy.calibration else None,
         "calibration_rollouts": len(rows),
         "calibration_success_rate": round(float(np.mean([r[1] for r in rows])), 4)
@@ -1019,6 +1022,7 @@ def recalibrate_from_episodes(
     rows = episode_rows(runs, kind, Path(path), split_of)
     if len(rows) < 20:
         raise UsageError(f"--episodes: {len(rows)} {POLICY_OF[kind]} grasps, too few to fit (20)")
+    cem = episodes_cem(runs)
     blob = load(path, kind)
     a, bias = fit_calibration(rows)
     cal = {
@@ -1028,8 +1032,29 @@ def recalibrate_from_episodes(
         "calibration_heaps": {"episodes": [name for name, _ in runs], "split": "train"},
         "calibration_table": reliability(rows),
     }
+    if cem is not None:  # the calibration holds for the CEM size the episodes planned with
+        cal["cem"] = gq.CEMSettings.parse(cem).recorded
     save(path, kind, blob["config"], blob["state_dict"], {**blob["meta"], **cal})
     return cal
+
+
+def episodes_cem(runs: list[tuple[str, list[dict]]]) -> str | None:
+    """The CEM size that ``BT_SEARCH_CEM`` set over the checkpoints' own in the benches
+    ``runs`` (recorded with their models as ``gqcnn-cem``), None where none was set:
+    UsageError where their episodes planned with different ones."""
+    from bt_search.errors import UsageError
+    from primitives.learned.checkpoint import CEM_KEY
+
+    seen: dict[str | None, str] = {}
+    for run, records in runs:
+        for r in records:
+            if "error" not in r:
+                seen.setdefault((r.get("models") or {}).get(CEM_KEY[0]), run)
+    if len(seen) > 1:
+        own = "the checkpoints' own"
+        said = ", ".join(f"{v or own} ({run})" for v, run in seen.items())
+        raise UsageError(f"--episodes: the runs planned with different CEM sizes: {said}")
+    return next(iter(seen), None)
 
 
 def reliability(rows: list[tuple[float, bool]]) -> list[dict]:

@@ -58,7 +58,7 @@ def gqcnn_policy(policy: str):
 
         try:
             _GQCNN[kind] = load_gqcnn(default_path(kind), kind)
-        except CheckpointError as e:
+        except (CheckpointError, ValueError) as e:  # ValueError: a malformed BT_SEARCH_CEM
             raise SearchError(str(e)) from None
     return _GQCNN[kind]
 

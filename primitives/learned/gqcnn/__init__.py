@@ -55,9 +55,11 @@ from primitives.learned.gqcnn.network import (
     suction_inputs,
 )
 from primitives.learned.gqcnn.policy import (
+    CEM_ENV,
     CEMSettings,
     GQCNNPolicy,
     candidate_grasp,
+    cem_override,
     load_gqcnn,
     perturb_jaws,
     perturb_suction,
@@ -86,7 +88,9 @@ __all__ = [
     "MIN_CENTRE_ABOVE_FLOOR",
     "N_SCALARS",
     "OFFSET_RANGE",
+    "CEM_ENV",
     "CEMSettings",
+    "cem_override",
     "DepthImage",
     "GQCNNPolicy",
     "JawCandidates",

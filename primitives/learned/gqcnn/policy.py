@@ -13,12 +13,14 @@ module that knows all the others: what chooses, apart from what proposes and wha
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from primitives.grasp_parallel_jaw import ParallelJawSpec
+from primitives.learned.checkpoint import CEM_KEY
 from primitives.learned.gqcnn.calibration import calibrated
 from primitives.learned.gqcnn.collision import jaw_clear, suction_clear, tool_axis_clear
 from primitives.learned.gqcnn.depth import DepthImage
@@ -45,11 +47,17 @@ from primitives.learned.gqcnn.sampler import (
 )
 from primitives.types import ParallelJawGrasp, SuctionGrasp, SuctionSpec, vec3
 
+CEM_ENV = CEM_KEY[1]
+"""Environment variable that sets every loaded GQ-CNN policy's CEM size, ``INITIALxROUNDS``
+(for example ``256x3``), over the one its checkpoint records."""
+
 
 @dataclass(frozen=True)
 class CEMSettings:
     """Cross-entropy method: ``initial`` samples, ``iterations`` rounds of ``per_round``
-    resamples around the ``elite`` fraction."""
+    resamples around the ``elite`` fraction. A checkpoint may record the size its
+    calibration was fitted under (``meta["cem"] = {"initial": .., "iterations": ..}``);
+    one without it is planned with these defaults, as it was when it was made."""
 
     initial: int = 128
     iterations: int = 2
@@ -58,6 +66,50 @@ class CEMSettings:
     jitter_px: float = 2.5
     jitter_angle: float = math.radians(12.0)
     jitter_offset: float = 0.004
+
+    @property
+    def label(self) -> str:
+        """``INITIALxROUNDS``, as :meth:`parse` reads it."""
+        return f"{self.initial}x{self.iterations}"
+
+    @property
+    def recorded(self) -> dict[str, int]:
+        """What a checkpoint's ``meta["cem"]`` holds of these settings."""
+        return {"initial": self.initial, "iterations": self.iterations}
+
+    @classmethod
+    def parse(cls, text: str) -> CEMSettings:
+        """``"256x3"`` -> 256 initial samples, 3 rounds (ValueError, one line, otherwise)."""
+        parts = str(text).strip().lower().split("x")
+        try:
+            initial, iterations = (int(x) for x in parts)
+        except ValueError:
+            raise ValueError(
+                f"CEM size {text!r}: expected INITIALxROUNDS, for example 256x3"
+            ) from None
+        if not (1 <= initial <= 4096 and 0 <= iterations <= 10):
+            raise ValueError(f"CEM size {text!r}: initial samples must be 1-4096 and rounds 0-10")
+        return cls(initial=initial, iterations=iterations)
+
+    @classmethod
+    def of(cls, meta: dict | None) -> CEMSettings:
+        """The settings a checkpoint's ``meta`` records (the defaults where it records none)."""
+        rec = (meta or {}).get("cem")
+        if not rec:
+            return cls()
+        return cls(initial=int(rec["initial"]), iterations=int(rec["iterations"]))
+
+
+def cem_override() -> CEMSettings | None:
+    """The CEM size :data:`CEM_ENV` sets, or None where it is unset (ValueError, one line
+    naming the variable, for a malformed value)."""
+    text = os.environ.get(CEM_ENV, "").strip()
+    if not text:
+        return None
+    try:
+        return CEMSettings.parse(text)
+    except ValueError as e:
+        raise ValueError(f"{CEM_ENV}={text}: {str(e).split(': ', 1)[1]}") from None
 
 
 def candidate_grasp(
@@ -102,7 +154,7 @@ class GQCNNPolicy:
         self.meta = dict(meta or {})
         self.pj_spec = ParallelJawSpec()
         self.suction_spec = SuctionSpec()
-        self.cem = CEMSettings()
+        self.cem = CEMSettings.of(self.meta)  # load_gqcnn applies BT_SEARCH_CEM over it
         self.channels = channels_of(net)  # 2: the segment's mask is its second channel
         self.last: tuple | None = None  # (image, candidates, qualities, object id)
         cal = self.meta.get("calibration")
@@ -301,10 +353,15 @@ def _near(P: np.ndarray, Q: np.ndarray, radius: float) -> np.ndarray:
 
 
 def load_gqcnn(path: str | Path, kind: str) -> GQCNNPolicy:
-    """The GQ-CNN policy of checkpoint ``path`` (CheckpointError if missing or corrupt)."""
+    """The GQ-CNN policy of checkpoint ``path`` (CheckpointError if missing or corrupt),
+    planning with the CEM size its checkpoint records, or :data:`CEM_ENV`'s where set."""
     from primitives.learned.checkpoint import build
 
     if kind not in KINDS:
         raise ValueError(f"unknown GQ-CNN kind {kind!r} (known: {', '.join(KINDS)})")
     net, meta = build(path, kind, network_factory(kind))
-    return GQCNNPolicy(net, kind, meta)
+    policy = GQCNNPolicy(net, kind, meta)
+    override = cem_override()  # ValueError (one line) for a malformed value
+    if override is not None:
+        policy.cem = override
+    return policy
