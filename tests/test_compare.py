@@ -264,6 +264,42 @@ def test_cli_bad_arguments_are_one_line_exit_2(tmp_path, capsys, argv, says):
     assert says.format(**fill) in _err_line(capsys)
 
 
+def test_visible_at_most_compares_the_hidden_targets_heaps_only(tmp_path, capsys):
+    """--visible-at-most F: the heaps whose target starts at most F visible, after the
+    same-heaps check over all of them; a record without the fraction, or a bound no heap
+    meets, is a one-line error."""
+    a, b = _split("lf", "lf")
+    for recs in (a, b):  # heaps 12..19 hidden (only A solves 12..17, only B 18, neither 19)
+        for r in recs:
+            r["target_visible_fraction"] = 0.05 if r["index"] >= 12 else 0.5
+    run_a = _write(tmp_path / "a" / RESULTS, a).parent
+    run_b = _write(tmp_path / "b" / RESULTS, b).parent
+    argv = ["compare", str(run_a), str(run_b)]
+    assert main([*argv, "--visible-at-most", "0.1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert (doc["heaps"], doc["all_heaps"], doc["visible_at_most"]) == (8, 20, 0.1)
+    assert doc["solved"] == {"both": 0, "only_a": 6, "only_b": 1, "neither": 1}
+    assert doc["success"]["mcnemar_p"] == pytest.approx(2 * 8 / 128)  # 1 of 7 discordant
+    assert main([*argv, "--visible-at-most", "0.1"]) == 0
+    assert "8 heaps (N = 15), each run by both, of 20: those whose target starts at most 10%" in (
+        capsys.readouterr().out
+    )
+    assert main([*argv, "--visible-at-most", "0.01"]) == 2
+    assert "the target of none of the 20 heaps starts that hidden" in _err_line(capsys)
+    # the same-heaps check is over all heaps, hidden or not
+    other = _write(tmp_path / "other" / RESULTS, b[:-1]).parent
+    assert main(["compare", str(run_a), str(other), "--visible-at-most", "0.1"]) == 2
+    assert "the heaps differ" in _err_line(capsys)
+    del a[0]["target_visible_fraction"]
+    old = _write(tmp_path / "old" / RESULTS, a).parent
+    assert main(["compare", str(old), str(run_b), "--visible-at-most", "0.1"]) == 2
+    assert "records no target_visible_fraction" in _err_line(capsys)
+    with pytest.raises(SystemExit) as e:  # argparse's own usage error
+        main([*argv, "--visible-at-most", "1.5"])
+    assert e.value.code == 2
+    assert "--visible-at-most must be between 0 and 1" in capsys.readouterr().err
+
+
 # -- the report --------------------------------------------------------------------------
 def test_report_compares_every_tree_with_largest_first_push(tmp_path):
     a, b = _split("largest_first_push", "random")

@@ -16,6 +16,7 @@ __all__ = [
     "add_objects_option",
     "backend_options",
     "heap_size_arg",
+    "fraction_arg",
     "int_arg",
     "make_backend",
     "objects_for_heaps",
@@ -37,6 +38,21 @@ def int_arg(what: str, minimum: int | None = None):
             raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
         if minimum is not None and value < minimum:
             raise argparse.ArgumentTypeError(f"{what} must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def fraction_arg(what: str):
+    """An argparse ``type`` for a number in [0, 1] named ``what`` (in its error messages)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not 0.0 <= value <= 1.0:
+            raise argparse.ArgumentTypeError(f"{what} must be between 0 and 1, got {text}")
         return value
 
     return parse

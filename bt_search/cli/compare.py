@@ -1,6 +1,7 @@
 """``bt-search compare``: two trees heap by heap on the same heaps (docs/compare.md).
 
 bt-search compare RUN_A RUN_B [--tree T [--tree T2]] [--json] [--resamples R] [--seed S]
+    [--visible-at-most F]
 bt-search compare RUN --tree T1 --tree T2 [--json] ...
 
 A RUN is a bench's ``--out`` folder (its results.jsonl, else results.jsonl.gz) or a
@@ -16,7 +17,7 @@ import argparse
 import json
 from typing import Any
 
-from bt_search.cli.common import int_arg, seed_arg
+from bt_search.cli.common import fraction_arg, int_arg, seed_arg
 from bt_search.errors import UsageError
 
 
@@ -135,7 +136,13 @@ def comparison_text(result: dict[str, Any]) -> str:
     lines = [
         f"A: {a['label']}  {a['tree_file']}",
         f"B: {b['label']}  {b['tree_file']}",
-        f"{result['heaps']} heaps (N = {sizes}), each run by both",
+        f"{result['heaps']} heaps (N = {sizes}), each run by both"
+        + (
+            f", of {result['all_heaps']}: those whose target starts at most"
+            f" {100 * result['visible_at_most']:g}% visible"
+            if "visible_at_most" in result
+            else ""
+        ),
         "",
         *stats_text(result),
     ]
@@ -155,7 +162,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from bt_search.study.compare import compare
 
     a, b = sides(list(args.runs), list(args.tree or []))
-    result = compare(a, b, resamples=args.resamples, seed=args.seed)
+    result = compare(
+        a, b, resamples=args.resamples, seed=args.seed, visible_at_most=args.visible_at_most
+    )
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -197,4 +206,12 @@ def add_compare_commands(sub: argparse._SubParsersAction) -> None:
         help="bootstrap resamples of the heaps (default 10000)",
     )
     c.add_argument("--seed", type=seed_arg, default=0, help="the bootstrap's seed (default 0)")
+    c.add_argument(
+        "--visible-at-most",
+        type=fraction_arg("--visible-at-most"),
+        default=None,
+        metavar="F",
+        help="only the heaps whose target starts at most F visible (0.1: the hard case of"
+        " issue 22), after checking that both ran the same heaps",
+    )
     c.set_defaults(func=cmd_compare)

@@ -430,14 +430,49 @@ def _side_json(side: Side) -> dict[str, str]:
     return {"label": side.label, "tree": side.tree, "tree_file": side.tree_file}
 
 
-def compare(a: Side, b: Side, resamples: int = RESAMPLES, seed: int = 0) -> dict[str, Any]:
+def hidden_pairs(pairs: list[tuple[dict, dict]], at_most: float, label: str) -> list:
+    """The ``pairs`` whose target starts at most ``at_most`` visible (the records'
+    ``target_visible_fraction``: the target's visible share of its silhouette in the first
+    look). UsageError, one line, where a record does not say."""
+    out = []
+    for ra, rb in pairs:
+        f = ra.get("target_visible_fraction")
+        if f is None:
+            raise UsageError(
+                f"--visible-at-most: heap {_heap_name(ra)} of {label} records no"
+                " target_visible_fraction (a bench made before it was recorded)"
+            )
+        if float(f) <= at_most:
+            out.append((ra, rb))
+    return out
+
+
+def compare(
+    a: Side,
+    b: Side,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+    visible_at_most: float | None = None,
+) -> dict[str, Any]:
     """The paired comparison of side ``b`` with side ``a`` (:func:`pair`, then
     :func:`paired_stats`): ``{"a", "b"}`` (label, tree, tree_file), ``heap_sizes``, the
     statistics over all heaps, and ``by_heap_size`` (``{N: statistics}``) when the heaps
-    have several sizes (else empty). UsageError when their heaps differ."""
+    have several sizes (else empty). UsageError when their heaps differ. With
+    ``visible_at_most``, only the heaps whose target starts at most that visible
+    (:func:`hidden_pairs`; the hard case), after checking that all heaps are the same;
+    ``all_heaps`` then counts them all."""
     pairs = pair(a, b)
+    extra: dict[str, Any] = {}
+    if visible_at_most is not None:
+        extra = {"visible_at_most": visible_at_most, "all_heaps": len(pairs)}
+        pairs = hidden_pairs(pairs, visible_at_most, a.label)
+        if not pairs:
+            raise UsageError(
+                f"--visible-at-most {visible_at_most:g}: the target of none of the"
+                f" {extra['all_heaps']} heaps starts that hidden"
+            )
     sizes = sorted({int(ra["heap_size"]) for ra, _ in pairs})
-    out: dict[str, Any] = {"a": _side_json(a), "b": _side_json(b), "heap_sizes": sizes}
+    out: dict[str, Any] = {"a": _side_json(a), "b": _side_json(b), "heap_sizes": sizes, **extra}
     out.update(_stats_of(pairs, resamples, seed))
     out["by_heap_size"] = (
         {
