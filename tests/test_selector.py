@@ -217,6 +217,20 @@ def test_the_choice_follows_the_models_weights(convex_backend, planner, episode_
     assert chosen["smallest"] == min(areas, key=areas.get)
 
 
+def test_the_shipped_selector_plays_an_episode(tmp_path, capsys):
+    """models/selector.pt ships (a training-split model): trees/beyond/learned.yaml runs a
+    real episode in pybullet with it, without --set model=FILE."""
+    from primitives.learned.checkpoint import default_path, load
+
+    assert load(default_path("selector"), "selector")["meta"]["data"]["split"] == "train"
+    args = ["run", str(TREE), "--heap-size", "5", "--seed", "2", "--objects", "convex"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert rec["params"]["model"] == "" and rec["n_actions"] >= 1
+    assert rec["success"] or rec["failure_mode"] in ("no_action", "step_limit", "target_lost")
+
+
 @pytest.mark.parametrize("what", ["missing", "corrupt"])
 def test_a_missing_or_corrupt_checkpoint_is_one_line_exit_2(what, tmp_path, capsys):
     path = tmp_path / "selector.pt"
