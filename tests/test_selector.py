@@ -217,6 +217,33 @@ def test_the_choice_follows_the_models_weights(convex_backend, planner, episode_
     assert chosen["smallest"] == min(areas, key=areas.get)
 
 
+def test_the_discount_is_a_training_option(data, tmp_path, capsys):
+    """train selector --gamma G: the Monte-Carlo targets are G^(actions after) x success, the
+    checkpoint records G; --gamma is the selector's only, and in (0, 1]."""
+    from primitives.learned.checkpoint import load
+
+    tr = learn.Transitions(data)
+    for g in (0.5, 0.9):
+        y = tr.monte_carlo(g)
+        for j in range(len(tr)):  # an executed action's target from the next one's
+            n = tr.next[j]
+            if not tr.last[j] and n >= 0:
+                assert y[j] == pytest.approx(g * y[n])
+            elif tr.last[j]:
+                assert y[j] == tr.success[j]
+    out = tmp_path / "g.pt"
+    assert main(["train", "selector", "--data", str(data), "--gamma", "0.5", "--epochs", "1",
+                 "--out", str(out)]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert load(out, "selector")["meta"]["gamma"] == 0.5
+    argv = ["train", "gqcnn-pj", "--data", str(data), "--gamma", "0.5", "--out", str(out)]
+    assert main(argv) == 2
+    assert "--gamma is for the selector" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "selector", "--data", str(data), "--gamma", "1.5", "--out", str(out)])
+    assert "--gamma must be between 0 and 1" in capsys.readouterr().err
+
+
 def test_the_shipped_selector_plays_an_episode(tmp_path, capsys):
     """models/selector.pt ships (a training-split model): trees/beyond/learned.yaml runs a
     real episode in pybullet with it, without --set model=FILE."""

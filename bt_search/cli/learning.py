@@ -24,7 +24,14 @@ import json
 import sys
 from pathlib import Path
 
-from bt_search.cli.common import add_objects_option, int_arg, make_backend, seed_arg, with_objects
+from bt_search.cli.common import (
+    add_objects_option,
+    fraction_arg,
+    int_arg,
+    make_backend,
+    seed_arg,
+    with_objects,
+)
 from bt_search.errors import SearchError, UsageError
 
 
@@ -113,6 +120,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.model not in ("gqcnn-pj", "gqcnn-suction"):
             raise UsageError(f"train {args.model}: --inputs is for the GQ-CNNs")
         extra["inputs"] = args.inputs
+    if args.gamma is not None:
+        if args.model != "selector":
+            raise UsageError(f"train {args.model}: --gamma is for the selector")
+        extra["gamma"] = args.gamma
     data = [Path(d) for d in args.data] if len(args.data) > 1 else Path(args.data[0])
     unpin_torch_for_training()  # before torch loads: training runs this CPU's fast kernels
     metrics = model_module(args.model).train(
@@ -276,6 +287,13 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         choices=("depth", "depth+mask"),
         help="GQ-CNNs: what the network sees on each candidate's crop: the depth (the "
         "default) or the depth and the segment's mask (data made since grasps data store it)",
+    )
+    t.add_argument(
+        "--gamma",
+        type=fraction_arg("--gamma"),
+        metavar="G",
+        help="selector: the discount per later action of its fitted Q-iteration (default "
+        "0.9; lower trades success for fewer actions, docs/policies.md)",
     )
     t.add_argument("--epochs", type=int_arg("--epochs", minimum=1), metavar="E")
     t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

@@ -507,18 +507,18 @@ class Transitions:
     def __len__(self) -> int:
         return len(self.chosen_row)
 
-    def monte_carlo(self) -> np.ndarray:
-        """GAMMA^(actions after this one) x the episode's success."""
+    def monte_carlo(self, gamma: float = GAMMA) -> np.ndarray:
+        """gamma^(actions after this one) x the episode's success."""
         y = np.zeros(len(self))
         for j in range(len(self) - 1, -1, -1):
             n = self.next[j]
             if self.last[j] or n < 0:
                 y[j] = self.success[j] if self.last[j] else 0.0
             else:
-                y[j] = GAMMA * y[n]
+                y[j] = gamma * y[n]
         return y
 
-    def targets(self, q_rows: np.ndarray) -> np.ndarray:
+    def targets(self, q_rows: np.ndarray, gamma: float = GAMMA) -> np.ndarray:
         """Peng's Q(lambda) targets with the row values ``q_rows`` for the next maxima."""
         y = np.zeros(len(self))
         for j in range(len(self) - 1, -1, -1):  # a next action is logged after its own
@@ -532,7 +532,7 @@ class Transitions:
                 lo, k = self.first[d], self.count[d]
                 q = q_rows[lo : lo + k][~self.invalid[lo : lo + k]]
                 best = float(q.max()) if len(q) else 0.0
-                y[j] = GAMMA * ((1.0 - LAMBDA) * best + LAMBDA * y[n])
+                y[j] = gamma * ((1.0 - LAMBDA) * best + LAMBDA * y[n])
         return y
 
 
@@ -584,10 +584,17 @@ def _bce(p: np.ndarray, y: np.ndarray) -> float:
 
 
 def train(
-    kind: str, data: Path | list[Path], out: Path, epochs: int | None, device: str, seed: int
+    kind: str,
+    data: Path | list[Path],
+    out: Path,
+    epochs: int | None,
+    device: str,
+    seed: int,
+    gamma: float = GAMMA,
 ) -> dict:
     """Fit the selector on data set ``data`` (or several: rounds of policy iteration, read
-    as one) by fitted Q-iteration (see the module doc); write its checkpoint to ``out``."""
+    as one) by fitted Q-iteration (see the module doc) with the discount ``gamma`` per
+    later action; write its checkpoint to ``out``."""
     import torch
 
     from primitives.learned.checkpoint import save
@@ -617,15 +624,17 @@ def train(
     gen = torch.Generator()
     gen.manual_seed(int(seed))
     epochs = int(epochs or DEFAULT_EPOCHS)
-    y_mc = tr.monte_carlo()
+    if not 0.0 < gamma <= 1.0:
+        raise UsageError(f"--gamma must be in (0, 1], got {gamma:g}")
+    y_mc = tr.monte_carlo(gamma)
     history = [round(_fit(net, x, y_mc, train_idx, epochs, gen, torch), 5)]
     y = y_mc
     for it in range(ITERATIONS):
-        y = tr.targets(_predict(net, x_rows, torch))
+        y = tr.targets(_predict(net, x_rows, torch), gamma)
         history.append(round(_fit(net, x, y, train_idx, epochs, gen, torch), 5))
         _log(f"selector: iteration {it + 1}/{ITERATIONS} loss {history[-1]:.4f}")
     q_rows = _predict(net, x_rows, torch)
-    y = tr.targets(q_rows)
+    y = tr.targets(q_rows, gamma)
     v_idx = np.flatnonzero(val) if val.any() else train_idx
     greedy = []
     for j in v_idx:
@@ -656,7 +665,7 @@ def train(
         },
         "epochs": epochs,
         "iterations": ITERATIONS,
-        "gamma": GAMMA,
+        "gamma": float(gamma),
         "lambda": LAMBDA,
         "device": "cpu",
         "seed": int(seed),
