@@ -1043,13 +1043,13 @@ def episodes_cem(runs: list[tuple[str, list[dict]]]) -> str | None:
     ``runs`` (recorded with their models as ``gqcnn-cem``), None where none was set:
     UsageError where their episodes planned with different ones."""
     from bt_search.errors import UsageError
-    from primitives.learned.checkpoint import CEM_KEY
+    from primitives.learned.checkpoint import CEM_RECORD
 
     seen: dict[str | None, str] = {}
     for run, records in runs:
         for r in records:
             if "error" not in r:
-                seen.setdefault((r.get("models") or {}).get(CEM_KEY[0]), run)
+                seen.setdefault((r.get("models") or {}).get(CEM_RECORD), run)
     if len(seen) > 1:
         own = "the checkpoints' own"
         said = ", ".join(f"{v or own} ({run})" for v, run in seen.items())

@@ -602,6 +602,8 @@ def train(
 
     if kind != KIND:
         raise UsageError(f"selector data trains the selector, not {kind!r}")
+    if not 0.0 < gamma <= 1.0:  # before the data are read
+        raise UsageError(f"--gamma must be in (0, 1], got {gamma:g}")
     t0 = time.perf_counter()
     torch_setup(seed, device, threads=1)
     if device != "cpu":
@@ -624,8 +626,6 @@ def train(
     gen = torch.Generator()
     gen.manual_seed(int(seed))
     epochs = int(epochs or DEFAULT_EPOCHS)
-    if not 0.0 < gamma <= 1.0:
-        raise UsageError(f"--gamma must be in (0, 1], got {gamma:g}")
     y_mc = tr.monte_carlo(gamma)
     history = [round(_fit(net, x, y_mc, train_idx, epochs, gen, torch), 5)]
     y = y_mc

@@ -35,9 +35,11 @@ resume compares those names), so records made before them keep matching while th
 model is not shipped."""
 
 
-CEM_KEY = ("gqcnn-cem", "BT_SEARCH_CEM")
-"""The name under which :func:`digests` records a CEM size set by the environment variable
-(primitives.learned.gqcnn.CEM_ENV) over the checkpoints' own, and that variable."""
+CEM_ENV = "BT_SEARCH_CEM"
+"""Environment variable that sets every loaded GQ-CNN policy's CEM size, ``INITIALxROUNDS``
+(for example ``256x3``), over the one its checkpoint records (primitives.learned.gqcnn)."""
+CEM_RECORD = "gqcnn-cem"
+"""The name under which :func:`digests` records a CEM size :data:`CEM_ENV` set."""
 
 
 class CheckpointError(Exception):
@@ -67,9 +69,9 @@ def digests() -> dict[str, str | None]:
         if not path.exists() and kind in RECORDED_WHEN_PRESENT:
             continue
         out[kind] = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.exists() else None
-    cem = os.environ.get(CEM_KEY[1], "").strip()
-    if cem:  # the GQ-CNNs' CEM size set over their checkpoints' (BT_SEARCH_CEM)
-        out[CEM_KEY[0]] = cem.lower()
+    cem = os.environ.get(CEM_ENV, "").strip()
+    if cem:  # the GQ-CNNs' CEM size set over their checkpoints'
+        out[CEM_RECORD] = cem.lower()
     return out
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from primitives.grasp_parallel_jaw import ParallelJawSpec
-from primitives.learned.checkpoint import CEM_KEY
+from primitives.learned.checkpoint import CEM_ENV
 from primitives.learned.gqcnn.calibration import calibrated
 from primitives.learned.gqcnn.collision import jaw_clear, suction_clear, tool_axis_clear
 from primitives.learned.gqcnn.depth import DepthImage
@@ -46,10 +46,6 @@ from primitives.learned.gqcnn.sampler import (
     suction_at,
 )
 from primitives.types import ParallelJawGrasp, SuctionGrasp, SuctionSpec, vec3
-
-CEM_ENV = CEM_KEY[1]
-"""Environment variable that sets every loaded GQ-CNN policy's CEM size, ``INITIALxROUNDS``
-(for example ``256x3``), over the one its checkpoint records."""
 
 
 @dataclass(frozen=True)
@@ -78,17 +74,17 @@ class CEMSettings:
         return {"initial": self.initial, "iterations": self.iterations}
 
     @classmethod
-    def parse(cls, text: str) -> CEMSettings:
-        """``"256x3"`` -> 256 initial samples, 3 rounds (ValueError, one line, otherwise)."""
+    def parse(cls, text: str, what: str | None = None) -> CEMSettings:
+        """``"256x3"`` -> 256 initial samples, 3 rounds (ValueError, one line beginning with
+        ``what``, by default ``CEM size 'TEXT'``, otherwise)."""
+        what = what or f"CEM size {text!r}"
         parts = str(text).strip().lower().split("x")
         try:
             initial, iterations = (int(x) for x in parts)
         except ValueError:
-            raise ValueError(
-                f"CEM size {text!r}: expected INITIALxROUNDS, for example 256x3"
-            ) from None
+            raise ValueError(f"{what}: expected INITIALxROUNDS, for example 256x3") from None
         if not (1 <= initial <= 4096 and 0 <= iterations <= 10):
-            raise ValueError(f"CEM size {text!r}: initial samples must be 1-4096 and rounds 0-10")
+            raise ValueError(f"{what}: initial samples must be 1-4096 and rounds 0-10")
         return cls(initial=initial, iterations=iterations)
 
     @classmethod
@@ -104,12 +100,7 @@ def cem_override() -> CEMSettings | None:
     """The CEM size :data:`CEM_ENV` sets, or None where it is unset (ValueError, one line
     naming the variable, for a malformed value)."""
     text = os.environ.get(CEM_ENV, "").strip()
-    if not text:
-        return None
-    try:
-        return CEMSettings.parse(text)
-    except ValueError as e:
-        raise ValueError(f"{CEM_ENV}={text}: {str(e).split(': ', 1)[1]}") from None
+    return CEMSettings.parse(text, what=f"{CEM_ENV}={text}") if text else None
 
 
 def candidate_grasp(
