@@ -133,7 +133,24 @@ class PhysicsConfig:
     for rest would save 3 of 48 timesteps an action (6%); rigid bodies
     (``useMaximalCoordinates``) cost 15% less a timestep, but pybullet cannot hold one by
     a constraint to the world, as the gripper and the pusher hold theirs
-    (``rollouts._hold``).
+    (``rollouts._hold``). A timestep of 1/120 s (the rollouts' lifts and pushes scale
+    with it) made heap generation 31% faster but the episodes no faster (200 test heaps of
+    15, largest-first with pushing and random, 400 episodes on 2 workers: 84 s against 83
+    s; their physics 72 s against 83 s, for as long a settle in simulated time with more
+    work a step; success and actions within the noise).
+
+    Sharing episodes' prefixes was measured and cannot be made exact here: in the
+    committed concave study 52% of the five paper trees' actions lie in a prefix of
+    actions another tree already took on the same heap from the same seed (Largest-First
+    97% in Largest-First + Pushing's, Preempted Random 93%, Random 76%), so the study
+    could skip about half its physics by restoring the world where another tree left it.
+    But pybullet's ``saveState``/``restoreState`` (in memory or through ``saveBullet``)
+    restores poses and velocities bit for bit and not what the next step does (the
+    contact cache the solver warm-starts from is not restored as it was): the step after a
+    restore differs from the step after the save, in place or in a rebuilt world. Making
+    every action start from a rebuilt world instead (so that its outcome depends on poses
+    and velocities alone) costs a rebuild, ~19 ms for 15 concave objects, about as much as
+    an action's whole time.
     """
 
     timestep: float = 1.0 / 240.0
