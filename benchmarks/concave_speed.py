@@ -43,6 +43,9 @@ and ``Camera.add_silhouette``, alternating; every hash identical in all four run
 The full study scaled from timing.log (38.2 min on the convex set): 63-66 min on the
 concave set (heaps 6.7-7.3, episodes 56-59), the same before and after; the time a
 machine's load adds moves both sets alike, so the ratio (1.7x) is the figure to trust.
+Measured since, on an idle machine (2026-12-24, results/paper_study/timing.log): 48.8 min
+(heaps 5.9, the five trees' episodes 42.9); this script's direct estimate that day was
+50.2 min from 6 heaps.
 A cold cache adds the concave set's 2079 models (~0.2 s each to build) and their grasp
 sets (~0.05 s each), once. See ``PhysicsConfig`` (backends/pybullet/world.py) for what was
 tried on the physics and why none of it is on.
