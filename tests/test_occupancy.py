@@ -104,13 +104,43 @@ def test_the_network_gives_a_distribution_over_the_bin(convex_backend):
     obs = b.observe_with_truth()
     model = occ.OccupancyModel(occ.make_network(8).eval(), {})
     d = occ.descriptor_from_views(obs.target_views, obs.K, obs.T_world_camera, obs.bin)
-    dist = model.predict(obs.depth, obs.K, obs.T_world_camera, obs.bin, d)
+    args = (obs.depth, obs.K, obs.T_world_camera, obs.bin, d)
+    with pytest.raises(ValueError, match="evidence"):
+        model.predict(*args)
+    dist = model.predict(*args, occ.observation_evidence(obs, "views"))
     assert dist.shape == obs.depth.shape and dist.dtype == np.float64
     assert dist.min() >= 0.0 and dist.sum() == pytest.approx(1.0, abs=1e-9)
     inside = occ.network_input(obs.depth, obs.K, obs.T_world_camera, obs.bin)[0][2] > 0
     assert dist[~inside].sum() == 0.0 and (dist[inside] > 0).all()
     half = occ.mass_region(dist, 0.5)
     assert dist[half].sum() >= 0.5 > dist[half].sum() - dist[half].max()
+
+
+def test_the_evidence_is_where_the_target_shows(convex_backend):
+    """Half under a box, the target's colour in the image (image-only runs) marks its
+    visible part and little else; with ground truth the plane is its visible mask; and
+    the scene's data keeps the plane of the source it was seen with."""
+    b = convex_backend
+    b.reset(covered_heap(b, shift=0.05))
+    obs = b.observe_with_truth()
+    target = obs.ground_truth.by_id(0)
+    modal = np.asarray(target.modal, bool)
+    ev = occ.observation_evidence(obs, "views")
+    assert ev.shape == modal.shape and ev.dtype == np.float32
+    assert ev.min() >= 0.0 and ev.max() <= 1.0
+    assert ev[modal].mean() > 0.5  # the visible part looks like the target
+    others = [np.asarray(o.modal, bool) for o in obs.ground_truth.objects if o.id != 0]
+    for m in others:
+        assert ev[m].mean() < 0.2 * ev[modal].mean()
+    assert ev[modal].sum() > 0.8 * ev.sum()
+    assert np.array_equal(occ.observation_evidence(obs, "mesh"), modal.astype(np.float32))
+    for source in learn.SOURCES:
+        arrays = learn.scene_arrays(obs, source)
+        want = occ.observation_evidence(obs, source).astype(np.float16)
+        assert np.array_equal(arrays["evidence"], want)
+    # no reference views, or none with a mask: no evidence
+    blank = occ.colour_evidence(obs.rgb, np.ones(modal.shape, bool), ())
+    assert not blank.any()
 
 
 def _mask(shape, rows: slice, cols: slice) -> np.ndarray:

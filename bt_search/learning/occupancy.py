@@ -8,9 +8,11 @@ examples are the case the network is for, while some visible targets remain. Eac
 seen as one of the two pipelines sees it (a seeded draw): through the sensor model with
 the target descriptor from its reference views (``--perception image``), or, in a share
 ``EXACT_SHARE``, in the exact rendering with the descriptor from the target's mesh (the
-ground-truth runs). Per scene: the network input (height, valid, inside), the descriptor,
-the label (the simulator's amodal mask of the target, ``ObjectState.amodal``), the
-target's visible fraction, the descriptor's source and the heap size.
+ground-truth runs). Per scene: the network input (height, valid, inside), the target
+evidence plane (its colour back-projected from the views, or its visible mask with the
+mesh: :func:`~primitives.learned.occupancy.observation_evidence`), the descriptor, the
+label (the simulator's amodal mask of the target, ``ObjectState.amodal``), the target's
+visible fraction, the descriptor's source and the heap size.
 
 Training: the whole bin window with random flips (the camera looks straight down at the
 bin's centre, so flipped images are views the bin could give); the loss is the cross-
@@ -34,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bt_search.errors import UsageError
 from bt_search.learning import data as ds
 
 KIND = "occupancy"
@@ -56,6 +59,8 @@ TRAIN_THREADS = 1
 the shared 2-core machine)."""
 DEFAULTS = {"epochs": 15, "batch": 8, "lr": 2e-3, "width": 16, "mass_weight": 1.0}
 SOURCES = ("views", "mesh")
+EVIDENCE = 1
+"""Target-evidence planes of the networks trained here."""
 
 
 def scene_arrays(obs, source: str) -> dict:
@@ -76,6 +81,7 @@ def scene_arrays(obs, source: str) -> dict:
         )
     return {
         "x": x.astype(np.float16),
+        "evidence": occ.observation_evidence(obs, source).astype(np.float16),
         "amodal": np.asarray(target.amodal, bool),
         "descriptor": d.astype(np.float32),
         "visible": np.float32(target.visible_fraction),
@@ -183,7 +189,13 @@ def train(
     arrays = ds.read_shards(data)
     x_all = arrays["x"]
     v0, v1, u0, u1 = _window(x_all)
-    x = x_all[:, :, v0:v1, u0:u1]  # float16 as stored (a batch is made float32)
+    if "evidence" not in arrays:
+        raise UsageError(
+            f"{data}: an occupancy data set without the target evidence plane (made before "
+            "it was added): make it again with bt-search data occupancy"
+        )
+    # float16 as stored (a batch is made float32): depth planes, then the evidence plane
+    x = np.concatenate([x_all[:, :, v0:v1, u0:u1], arrays["evidence"][:, None, v0:v1, u0:u1]], 1)
     inside = x[:, 2] > 0
     label = arrays["amodal"][:, v0:v1, u0:u1] & inside
     desc = arrays["descriptor"].astype(np.float32)
@@ -193,7 +205,7 @@ def train(
     dev = ds.torch_setup(seed, device, threads=TRAIN_THREADS if device == "cpu" else None)
     cfg = {**DEFAULTS, **(settings or {})}
     cfg["epochs"] = epochs or cfg["epochs"]
-    net = make_network(cfg["width"], DESCRIPTOR_SIZE).to(dev)
+    net = make_network(cfg["width"], DESCRIPTOR_SIZE, POOL, EVIDENCE).to(dev)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=1e-4)
     steps_per_epoch = max(1, len(train_idx) // cfg["batch"])
     sched = torch.optim.lr_scheduler.OneCycleLR(
@@ -247,7 +259,12 @@ def train(
         save(
             out,
             "occupancy",
-            {"width": cfg["width"], "descriptor": DESCRIPTOR_SIZE, "pool": POOL},
+            {
+                "width": cfg["width"],
+                "descriptor": DESCRIPTOR_SIZE,
+                "pool": POOL,
+                "evidence": EVIDENCE,
+            },
             net.state_dict(),
             {
                 "command": ds.command_line(),
@@ -312,7 +329,8 @@ def _scene_metrics(model, obs, source: str, truth_masks: list, amodal: np.ndarra
             m.vertices, m.faces, obs.K, obs.T_world_camera, obs.bin, obs.depth.shape
         )
     t1 = time.perf_counter()
-    dist = model.predict(obs.depth, obs.K, obs.T_world_camera, obs.bin, d)
+    ev = occ.observation_evidence(obs, source) if model.net.evidence else None
+    dist = model.predict(obs.depth, obs.K, obs.T_world_camera, obs.bin, d, ev)
     t2 = time.perf_counter()
     fg = foreground(height_image(obs.depth, obs.K, obs.T_world_camera, obs.bin))
     base = fg / max(int(fg.sum()), 1)

@@ -11,9 +11,10 @@ simulator's visible masks and target id that an ablation run puts in
 Occupancy (:meth:`Perception.occupancy`, docs/perception.md, Occupancy) predicts where
 the target's whole silhouette lies from the depth image and a descriptor of the target's
 shape: from its reference views where the observation has them (image-only perception, a
-robot), else from the target's mesh in the ground truth (the paper's simulation). It never
-reads the target's pose or any mask of it, so ground-truth runs predict from the images
-as image-only runs do.
+robot), else from the target's mesh in the ground truth (the paper's simulation), and from
+where the target shows: its colour in the image, or its visible mask in the ground truth.
+It never reads the target's pose or its amodal mask, so ground-truth runs predict from
+what a camera sees, as image-only runs do.
 """
 
 from __future__ import annotations
@@ -202,16 +203,18 @@ class Perception:
 
     def occupancy(self, obs: Observation) -> OccupancyEstimate:
         """Where the target's amodal silhouette lies in this look (memoised per
-        observation): the occupancy network (``models/occupancy.pt``) on the depth image
-        and :meth:`target_descriptor`."""
+        observation): the occupancy network (``models/occupancy.pt``) on the depth image,
+        :meth:`target_descriptor` and the target's evidence plane (its colour in the image
+        where there are reference views, else its visible mask in the ground truth)."""
         est = self._occupancy
         if est is not None and est.observation is obs:
             return est
-        from primitives.learned.occupancy import load_occupancy
+        from primitives.learned.occupancy import load_occupancy, observation_evidence
 
         descriptor, source = self.target_descriptor(obs)
         model = self._model("occupancy", load_occupancy)
-        dist = model.predict(obs.depth, obs.K, obs.T_world_camera, obs.bin, descriptor)
+        evidence = observation_evidence(obs, source) if model.net.evidence else None
+        dist = model.predict(obs.depth, obs.K, obs.T_world_camera, obs.bin, descriptor, evidence)
         self._occupancy = OccupancyEstimate(obs, dist, descriptor, source)
         return self._occupancy
 

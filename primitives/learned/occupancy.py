@@ -21,14 +21,23 @@ pixel). Two sources give the same numbers:
   are rendered), rasterised under ``MESH_VIEWS`` fixed random orientations at the bin's
   centre through the observation's camera.
 
+**Target evidence.** Where the target itself shows decides most of where its whole
+silhouette lies, when any of it shows: one more input plane, in [0, 1], of the pixels that
+look like the target. Image-only runs (:func:`colour_evidence`) back-project the colour
+histogram (hue and saturation) of the target's reference views into the image, as a ratio
+histogram (Swain and Ballard, 1991): a colour bin's evidence is the views' pixel count in it
+(scaled to one view's area) over the image's, at most 1, so a colour the target shares with
+much of the heap counts little. Ground-truth runs give the target's visible (modal) mask,
+what their segmentation and recognition know; never its amodal mask or pose.
+
 **Network.** A U-Net in miniature like the segmenter's (a stride-2 stem, three down
 stages, bilinear upsampling with skips, a head at its input's resolution) on the bin
-window average-pooled by ``POOL``, its logits upsampled back; given the descriptor as
-constant input planes and, at the bottleneck, with a global context: the bottleneck's
-mean feature and the descriptor through a small MLP, added back as a per-channel bias
-(where the target can hide depends on the whole heap, not a 16-pixel neighbourhood).
-One logit per pixel; the distribution is the softmax over the bin's inside pixels, so it
-is zero outside the bin and sums to 1.
+window average-pooled by ``POOL``, its logits upsampled back; given the evidence as a
+fourth plane and the descriptor as constant input planes and, at the bottleneck, with a
+global context: the bottleneck's mean feature and the descriptor through a small MLP,
+added back as a per-channel bias (where the target can hide depends on the whole heap,
+not a 16-pixel neighbourhood). One logit per pixel; the distribution is the softmax over
+the bin's inside pixels, so it is zero outside the bin and sums to 1.
 """
 
 from __future__ import annotations
@@ -52,6 +61,9 @@ POOL = 2
 """The network sees the bin window average-pooled by this and its logits are upsampled
 back (bilinear): a distribution needs no fine edges, and it runs in a quarter of the
 segmenter's time (0.07 s against 0.26 s on one loaded core of this AMD)."""
+EVIDENCE_BINS = (30, 16)
+"""Hue and saturation bins of :func:`colour_evidence`'s histograms (OpenCV's HSV: hue in
+[0, 180), saturation in [0, 256)); value is left out, so shading does not split a colour."""
 MESH_VIEWS = 8
 """Orientations a mesh is rasterised under for :func:`descriptor_from_mesh`."""
 MESH_VIEWS_SEED = 0x0CC
@@ -182,6 +194,49 @@ def descriptor_from_mesh(
     return silhouette_descriptor(sil, metres_per_pixel(K, T_world_camera, bin))
 
 
+def colour_evidence(rgb: np.ndarray, inside: np.ndarray, views: Sequence[TargetView]) -> np.ndarray:
+    """(H,W) float32 in [0, 1]: how much each pixel of the bin's inside (``inside``, bool)
+    of the colour image ``rgb`` looks like the target of reference ``views``, by ratio
+    histogram back-projection (see the module docstring); zero outside the bin."""
+    ranges = [0, 180, 0, 256]
+    model = np.zeros(EVIDENCE_BINS, np.float32)
+    areas = []
+    for v in views:
+        m = np.asarray(v.mask, np.uint8)
+        if not m.any():
+            continue
+        hsv = cv2.cvtColor(np.ascontiguousarray(v.rgb), cv2.COLOR_RGB2HSV)
+        model += cv2.calcHist([hsv], [0, 1], m, list(EVIDENCE_BINS), ranges)
+        areas.append(int(m.sum()))
+    out = np.zeros(inside.shape, np.float32)
+    if not areas or not inside.any():
+        return out
+    model *= float(np.mean(areas)) / float(model.sum())
+    hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
+    image = cv2.calcHist([hsv], [0, 1], inside.astype(np.uint8), list(EVIDENCE_BINS), ranges)
+    ratio = np.minimum(model / np.maximum(image, 1.0), 1.0).astype(np.float32)
+    h = hsv[..., 0].astype(np.intp) * EVIDENCE_BINS[0] // 180
+    s = hsv[..., 1].astype(np.intp) * EVIDENCE_BINS[1] // 256
+    out[inside] = ratio[h[inside], s[inside]]
+    return out
+
+
+def observation_evidence(obs, source: str) -> np.ndarray:
+    """(H,W) float32 evidence plane of an :class:`~primitives.types.Observation` for the
+    descriptor ``source``: ``views``, :func:`colour_evidence` of its colour image and
+    reference views over the bin's inside; ``mesh`` (ground-truth runs), the target's
+    visible mask in its ground truth (zeros once the target has left)."""
+    if source == "views":
+        from primitives.segmentation import height_image
+
+        inside = height_image(obs.depth, obs.K, obs.T_world_camera, obs.bin).inside
+        return colour_evidence(obs.rgb, inside, obs.target_views)
+    gt = obs.ground_truth
+    if gt is None or gt.target_id is None:
+        return np.zeros(obs.depth.shape, np.float32)
+    return np.asarray(gt.by_id(gt.target_id).modal, np.float32)
+
+
 def mass_region(distribution: np.ndarray, mass: float) -> np.ndarray:
     """(H,W) bool: the most probable pixels that together hold at least ``mass`` of the
     distribution (ties broken by pixel order)."""
@@ -199,9 +254,13 @@ def _torch():
     return torch
 
 
-def make_network(width: int = 16, descriptor: int = DESCRIPTOR_SIZE, pool: int = POOL):
+def make_network(
+    width: int = 16, descriptor: int = DESCRIPTOR_SIZE, pool: int = POOL, evidence: int = 1
+):
     """The occupancy network (see the module docstring); ``width`` scales its channels,
-    ``descriptor`` is the target descriptor's length, ``pool`` the input's downsampling."""
+    ``descriptor`` is the target descriptor's length, ``pool`` the input's downsampling,
+    ``evidence`` the number of target-evidence planes (0: depth and descriptor alone, the
+    first networks)."""
     torch = _torch()
     nn = torch.nn
     F = torch.nn.functional
@@ -209,10 +268,10 @@ def make_network(width: int = 16, descriptor: int = DESCRIPTOR_SIZE, pool: int =
     from primitives.learned.segmenter import conv_block
 
     class OccupancyNet(nn.Module):
-        def __init__(self, width: int, descriptor: int, pool: int) -> None:
+        def __init__(self, width: int, descriptor: int, pool: int, evidence: int) -> None:
             super().__init__()
-            w, cin = width, 3 + descriptor
-            self.descriptor, self.pool = descriptor, pool
+            w, cin = width, 3 + evidence + descriptor
+            self.descriptor, self.pool, self.evidence = descriptor, pool, evidence
             self.full = nn.Sequential(nn.Conv2d(cin, w // 2, 3, 1, 1), nn.ReLU(inplace=True))
             self.stem = conv_block(cin, w, 2)  # 1/2
             self.down1 = conv_block(w, 2 * w, 2)  # 1/4
@@ -229,7 +288,8 @@ def make_network(width: int = 16, descriptor: int = DESCRIPTOR_SIZE, pool: int =
             )
 
         def forward(self, x, d):
-            """(B,1,H,W) logits of the (B,3,H,W) input and the (B,D) descriptors."""
+            """(B,1,H,W) logits of the (B,3+E,H,W) input (depth planes, then the E
+            evidence planes) and the (B,D) descriptors."""
 
             def up(t, like):
                 return F.interpolate(t, size=like.shape[-2:], mode="bilinear", align_corners=False)
@@ -254,7 +314,7 @@ def make_network(width: int = 16, descriptor: int = DESCRIPTOR_SIZE, pool: int =
                 logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
             return logits
 
-    return OccupancyNet(width, descriptor, pool)
+    return OccupancyNet(width, descriptor, pool, evidence)
 
 
 def masked_log_softmax(torch, logits, inside):
@@ -279,12 +339,19 @@ class OccupancyModel:
         T_world_camera: np.ndarray,
         bin: BinGeometry,
         descriptor: np.ndarray,
+        evidence: np.ndarray | None = None,
     ) -> np.ndarray:
         """(H,W) float64 distribution over the image (sums to 1, zero outside the bin) of
-        where the target's amodal silhouette lies, for one depth image (m) and the
-        target's descriptor (:func:`descriptor_from_views` or :func:`descriptor_from_mesh`)."""
+        where the target's amodal silhouette lies, for one depth image (m), the target's
+        descriptor (:func:`descriptor_from_views` or :func:`descriptor_from_mesh`) and its
+        (H,W) evidence plane (:func:`colour_evidence` or its visible mask; a network
+        without one ignores it, one with it needs it)."""
         torch = _torch()
         x, _ = network_input(depth, K, T_world_camera, bin)
+        if self.net.evidence:
+            if evidence is None:
+                raise ValueError("this occupancy network needs the target evidence plane")
+            x = np.concatenate([x, np.asarray(evidence, np.float32)[None]], 0)
         inside = x[2] > 0
         out = np.zeros(depth.shape, np.float64)
         if not inside.any():
@@ -312,6 +379,7 @@ def load_occupancy(path: str | Path) -> OccupancyModel:
 __all__ = [
     "DESCRIPTOR_SIZE",
     "OccupancyModel",
+    "colour_evidence",
     "descriptor_from_mesh",
     "descriptor_from_views",
     "load_occupancy",
@@ -319,6 +387,7 @@ __all__ = [
     "mass_region",
     "masked_log_softmax",
     "mesh_silhouettes",
+    "observation_evidence",
     "metres_per_pixel",
     "network_input",
     "silhouette_descriptor",
