@@ -43,13 +43,19 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
-    """A tiny occupancy network: 2 training-split scenes, 1 epoch."""
+    """A tiny occupancy network: 2 training-split scenes in two data sets (two seeds, as
+    parallel jobs make them), 1 epoch."""
+    from primitives.learned.checkpoint import load
+
     root = tmp_path_factory.mktemp("occupancy")
-    summary = learn.make_data(root / "data", 2, 0, "train")
-    assert summary["scenes"] == 2 and summary["drawn"] >= 2
+    for name, seed in (("a", 0), ("b", 1)):
+        summary = learn.make_data(root / name, 1, seed, "train")
+        assert summary["scenes"] == 1 and summary["drawn"] >= 1
     out = root / "occupancy.pt"
-    metrics = learn.train("occupancy", root / "data", out, 1, "cpu", 0)
-    assert metrics["epochs_done"] == 1 and out.exists()
+    metrics = learn.train("occupancy", [root / "a", root / "b"], out, 1, "cpu", 0)
+    assert metrics["epochs_done"] == 1 and metrics["scenes"] == 2 and out.exists()
+    record = load(out, "occupancy")["meta"]["data"]
+    assert record["count"] == 2 and [d["seed"] for d in record["sets"]] == [0, 1]
     return out
 
 
@@ -243,6 +249,26 @@ def test_a_missing_checkpoint_is_a_one_line_error(convex_backend, tmp_path, epis
     message = str(e.value)
     assert str(missing) in message and "no such model checkpoint" in message
     assert "bt-search train occupancy" in message and len(message.splitlines()) == 1
+
+
+def test_data_made_before_the_evidence_plane_is_refused_in_one_line(checkpoint, tmp_path, capsys):
+    """A data set without the evidence plane (made by an earlier build) is a one-line
+    usage error naming it, not a shape error inside torch."""
+    import shutil
+
+    from bt_search.cli import main
+    from bt_search.learning import data as ds
+
+    old = tmp_path / "old"
+    shutil.copytree(checkpoint.parent / "a", old)
+    arrays = ds.read_shards(old)
+    del arrays["evidence"]
+    ds.write_shard(old, 0, arrays)
+    argv = ["train", "occupancy", "--data", str(old), "--out", str(tmp_path / "m.pt")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{old}: an occupancy data set without the target evidence plane" in err
+    assert "\n" not in err and not (tmp_path / "m.pt").exists()
 
 
 def test_eval_reports_on_test_heaps(checkpoint, capsys):

@@ -5,7 +5,7 @@ bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --
                [--labels mesh|rollout] (grasps)
                [--behaviour B] [--model FILE] [--perception P] (selector)
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR
-                [--data DIR (GQ-CNNs, selector)] --out FILE [--epochs E] [--device D] [--seed S]
+                [--data DIR (GQ-CNNs, selector, occupancy)] --out FILE [--epochs E] [--device D] [--seed S]
                 [--inputs depth|depth+mask (GQ-CNNs)]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true | --episodes RUN...]
 bt-search eval {segmenter,...,occupancy,selector} [--count N] [--seed S]
@@ -110,10 +110,16 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"train {args.model}: --{' and --'.join(missing)} required (or --calibrate FILE)"
         )
 
-    if len(args.data) > 1 and args.model not in ("gqcnn-pj", "gqcnn-suction", "selector"):
+    if len(args.data) > 1 and args.model not in (
+        "gqcnn-pj",
+        "gqcnn-suction",
+        "selector",
+        "occupancy",
+    ):
         raise UsageError(
             f"train {args.model}: one --data (several are for the GQ-CNNs: a sampled set "
-            "and one mined with --from-policy; and for the selector: rounds of its data)"
+            "and one mined with --from-policy; for the selector: rounds of its data; for "
+            "occupancy: sets made from other seeds)"
         )
     extra = {}
     if args.inputs is not None:
@@ -258,8 +264,8 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         "--data",
         metavar="DIR",
         action="append",
-        help="the data set (required unless --calibrate); GQ-CNNs take several (repeat it: "
-        "trained on all together)",
+        help="the data set (required unless --calibrate); the GQ-CNNs, the selector and "
+        "occupancy take several (repeat it: trained on all together)",
     )
     t.add_argument("--out", metavar="FILE", help="the checkpoint to write")
     t.add_argument(

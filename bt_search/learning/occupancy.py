@@ -177,23 +177,31 @@ def train(
     seed: int,
     settings: dict | None = None,
 ) -> dict:
-    """Train the occupancy network on data set ``data``, writing its checkpoint to ``out``
-    after every epoch; ``settings`` overrides :data:`DEFAULTS`."""
+    """Train the occupancy network on data set ``data`` (or a list of them, made from
+    other seeds: concatenated in order, the last held out), writing its checkpoint to
+    ``out`` after every epoch; ``settings`` overrides :data:`DEFAULTS`."""
     import torch
 
     from primitives.determinism import environment
     from primitives.learned.checkpoint import save
     from primitives.learned.occupancy import DESCRIPTOR_SIZE, POOL, make_network
 
-    meta = ds.read_meta(data, KIND)
-    arrays = ds.read_shards(data)
+    sets = [Path(d) for d in (data if isinstance(data, list | tuple) else [data])]
+    metas = [ds.read_meta(d, KIND) for d in sets]
+    parts = []
+    for d, m in zip(sets, metas, strict=True):
+        if ds.drawn_from(m) != ds.drawn_from(metas[0]):
+            raise UsageError(f"{d}: drawn from another object set than {sets[0]}")
+        part = ds.read_shards(d)
+        if "evidence" not in part:
+            raise UsageError(
+                f"{d}: an occupancy data set without the target evidence plane (made "
+                "before it was added): make it again with bt-search data occupancy"
+            )
+        parts.append(part)
+    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     x_all = arrays["x"]
     v0, v1, u0, u1 = _window(x_all)
-    if "evidence" not in arrays:
-        raise UsageError(
-            f"{data}: an occupancy data set without the target evidence plane (made before "
-            "it was added): make it again with bt-search data occupancy"
-        )
     # float16 as stored (a batch is made float32): depth planes, then the evidence plane
     x = np.concatenate([x_all[:, :, v0:v1, u0:u1], arrays["evidence"][:, None, v0:v1, u0:u1]], 1)
     inside = x[:, 2] > 0
@@ -268,16 +276,25 @@ def train(
             net.state_dict(),
             {
                 "command": ds.command_line(),
-                "data": {
-                    k: meta[k] for k in ("count", "seed", "split", "command", "drawn") if k in meta
-                }
-                | {"object_set": ds.drawn_from(meta)},
+                "data": _data_record(metas),
                 "settings": cfg,
                 "metrics": metrics,
                 "environment": environment(),
             },
         )
     return metrics
+
+
+def _data_record(metas: list[dict]) -> dict:
+    """The checkpoint's record of its data sets: one set's count, seed, split, command and
+    scenes drawn, or with several, ``sets`` of those and the total ``count``."""
+    keys = ("count", "seed", "split", "command", "drawn")
+    rows = [{k: m[k] for k in keys if k in m} for m in metas]
+    stamp = {"object_set": ds.drawn_from(metas[0])}
+    if len(rows) == 1:
+        return rows[0] | stamp
+    count = sum(int(r.get("count", 0)) for r in rows)
+    return {"count": count, "split": rows[0].get("split"), "sets": rows} | stamp
 
 
 def _val_mass(torch, net, tensors, idx) -> float:
