@@ -5,7 +5,8 @@ bt-search data {segmentation,recognition,grasps,occupancy,selector} --count N --
                [--labels mesh|rollout] (grasps)
                [--behaviour B] [--model FILE] [--perception P] (selector)
 bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector} --data DIR
-                [--data DIR (GQ-CNNs, selector, occupancy)] --out FILE [--epochs E] [--device D] [--seed S]
+                [--data DIR (GQ-CNNs, selector, occupancy)] --out FILE [--epochs E] [--device D]
+                [--seed S]
                 [--inputs depth|depth+mask (GQ-CNNs)]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true | --episodes RUN...]
 bt-search eval {segmenter,...,occupancy,selector} [--count N] [--seed S]

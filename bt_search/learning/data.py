@@ -155,20 +155,29 @@ def write_shard(out: Path, index: int, arrays: dict[str, np.ndarray]) -> Path:
     return path
 
 
-def read_shards(data: Path) -> dict[str, np.ndarray]:
-    """Every shard of ``data`` concatenated, array by array (UsageError if none)."""
+def iter_shards(data: Path, keys: tuple[str, ...] | None = None) -> Iterator[dict[str, np.ndarray]]:
+    """The shards of ``data`` in order, one dict of arrays each (only ``keys`` if given; a
+    shard lacking one lacks it in its dict); UsageError if there are none or one is
+    unreadable. For data sets too large to hold twice: read and reduce one at a time."""
     files = sorted(Path(data).glob("shard_*.npz"))
     files = [f for f in files if ".tmp" not in f.name]
     if not files:
         raise UsageError(f"{data}: no shard_*.npz files")
-    parts: dict[str, list[np.ndarray]] = {}
     for f in files:
         try:
             with np.load(f) as z:
-                for k in z.files:
-                    parts.setdefault(k, []).append(z[k])
+                shard = {k: z[k] for k in z.files if keys is None or k in keys}
         except (OSError, ValueError) as e:
             raise UsageError(f"{f}: unreadable shard ({e})") from None
+        yield shard
+
+
+def read_shards(data: Path) -> dict[str, np.ndarray]:
+    """Every shard of ``data`` concatenated, array by array (UsageError if none)."""
+    parts: dict[str, list[np.ndarray]] = {}
+    for shard in iter_shards(data):
+        for k, v in shard.items():
+            parts.setdefault(k, []).append(v)
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 

@@ -161,11 +161,36 @@ def loss_fn(torch, logits, inside, label, mass_weight: float):
     return (ce - mass_weight * inside_mass).mean()
 
 
-def _window(x: np.ndarray) -> tuple[int, int, int, int]:
-    """The bin window of the data set's scenes (the union of their insides)."""
+def _read_cropped(sets: list[Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scenes of data sets ``sets``, in order, cropped to their bin window (the union
+    of their insides), read one shard at a time so that no full-size copy is held:
+    (N,4,h,w) float16 inputs (the depth planes, then the evidence plane), (N,h,w) bool
+    labels and (N,D) float32 descriptors."""
     from primitives.learned.segmenter import bin_window
 
-    return bin_window((x[:, 2] > 0).any(0))
+    union = None
+    for d in sets:
+        for shard in ds.iter_shards(d, ("x", "evidence")):
+            if "evidence" not in shard:
+                raise UsageError(
+                    f"{d}: an occupancy data set without the target evidence plane (made "
+                    "before it was added): make it again with bt-search data occupancy"
+                )
+            inside = (shard["x"][:, 2] > 0).any(0)
+            union = inside if union is None else union | inside
+    v0, v1, u0, u1 = bin_window(union)
+    xs, labels, descs = [], [], []
+    for d in sets:
+        for shard in ds.iter_shards(d, ("x", "evidence", "amodal", "descriptor")):
+            crop = (slice(None), slice(v0, v1), slice(u0, u1))
+            xs.append(
+                np.concatenate(
+                    [shard["x"][:, :, v0:v1, u0:u1], shard["evidence"][crop][:, None]], 1
+                )
+            )
+            labels.append(shard["amodal"][crop])
+            descs.append(shard["descriptor"].astype(np.float32))
+    return np.concatenate(xs), np.concatenate(labels), np.concatenate(descs)
 
 
 def train(
@@ -188,25 +213,12 @@ def train(
 
     sets = [Path(d) for d in (data if isinstance(data, list | tuple) else [data])]
     metas = [ds.read_meta(d, KIND) for d in sets]
-    parts = []
     for d, m in zip(sets, metas, strict=True):
         if ds.drawn_from(m) != ds.drawn_from(metas[0]):
             raise UsageError(f"{d}: drawn from another object set than {sets[0]}")
-        part = ds.read_shards(d)
-        if "evidence" not in part:
-            raise UsageError(
-                f"{d}: an occupancy data set without the target evidence plane (made "
-                "before it was added): make it again with bt-search data occupancy"
-            )
-        parts.append(part)
-    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    x_all = arrays["x"]
-    v0, v1, u0, u1 = _window(x_all)
-    # float16 as stored (a batch is made float32): depth planes, then the evidence plane
-    x = np.concatenate([x_all[:, :, v0:v1, u0:u1], arrays["evidence"][:, None, v0:v1, u0:u1]], 1)
+    x, label, desc = _read_cropped(sets)
     inside = x[:, 2] > 0
-    label = arrays["amodal"][:, v0:v1, u0:u1] & inside
-    desc = arrays["descriptor"].astype(np.float32)
+    label &= inside
     usable = np.flatnonzero(label.reshape(len(label), -1).any(1))
     n_val = int(len(usable) * VALIDATION_SHARE) if len(usable) >= 10 else 0
     train_idx, val_idx = usable[: len(usable) - n_val], usable[len(usable) - n_val :]
