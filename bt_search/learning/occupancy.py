@@ -57,7 +57,7 @@ VALIDATION_SHARE = 0.1
 TRAIN_THREADS = 1
 """torch threads for CPU training (the segmenter's measurement: one thread is fastest on
 the shared 2-core machine)."""
-DEFAULTS = {"epochs": 12, "batch": 8, "lr": 2e-3, "width": 16, "mass_weight": 10.0}
+DEFAULTS = {"epochs": 12, "batch": 8, "lr": 2e-3, "width": 16, "mass_weight": 30.0}
 SOURCES = ("views", "mesh")
 EVIDENCE = 1
 """Target-evidence planes of the networks trained here."""
