@@ -283,6 +283,30 @@ def test_eval_reports_on_test_heaps(checkpoint, capsys):
         assert r["seconds_per_prediction"] > 0
 
 
+def test_eval_on_a_heap_files_heaps(checkpoint, tmp_path, capsys):
+    """``eval occupancy --heaps FILE`` scores the heaps a bench ran (their start), the
+    first --count of them; another model, or a file that is no heap file, is one line."""
+    from bt_search.cli import main
+
+    heaps = tmp_path / "h.jsonl"
+    gen = ["heaps", "generate", "--size", "4", "--count", "2", "--seed", "5", "--split", "test"]
+    gen += ["--objects", "convex"]
+    assert main([*gen, "--out", str(heaps)]) == 0
+    capsys.readouterr()
+    args = ["eval", "occupancy", "--heaps", str(heaps), "--checkpoint", str(checkpoint)]
+    assert main([*args, "--count", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["heaps"] == str(heaps) and out["scenes"] == 1 and out["objects"] == "convex"
+    assert "seed" not in out and 0.0 <= out["mass_inside"] <= 1.0
+    assert main(["eval", "segmenter", "--heaps", str(heaps)]) == 2
+    assert "--heaps is for occupancy" in capsys.readouterr().err
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("not a heap file\n")
+    assert main(["eval", "occupancy", "--heaps", str(bad), "--checkpoint", str(checkpoint)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(bad) in err and "\n" not in err
+
+
 def test_digests_name_occupancy_only_where_its_checkpoint_is(tmp_path, monkeypatch, checkpoint):
     """Image-only records made before the occupancy model keep matching a resume: its
     digest is recorded only where its checkpoint exists."""

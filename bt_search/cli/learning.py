@@ -10,7 +10,7 @@ bt-search train {segmenter,recognizer,gqcnn-pj,gqcnn-suction,occupancy,selector}
                 [--inputs depth|depth+mask (GQ-CNNs)]
 bt-search train {gqcnn-pj,gqcnn-suction} --calibrate FILE [--masks learned|true | --episodes RUN...]
 bt-search eval {segmenter,...,occupancy,selector} [--count N] [--seed S]
-               [--checkpoint FILE] [--objects SET] [--json]
+               [--checkpoint FILE] [--objects SET] [--heaps FILE (occupancy)] [--json]
 
 ``data`` and ``eval`` draw their scenes from the concave set (the bin's default, which
 the shipped models were trained on) unless told otherwise (``eval``: the set the
@@ -33,7 +33,7 @@ from bt_search.cli.common import (
     seed_arg,
     with_objects,
 )
-from bt_search.errors import SearchError, UsageError
+from bt_search.errors import DatasetError, SearchError, UsageError
 
 
 def _checkpoint_errors(func):
@@ -178,6 +178,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     ckpt = Path(args.checkpoint) if args.checkpoint else None
     objects = args.objects
+    if args.heaps is not None and args.model != "occupancy":
+        raise UsageError(f"eval {args.model}: --heaps is for occupancy")
+    if args.heaps is not None and objects is None:  # the set the heaps were drawn from
+        from bt_search.study.datasets import objects_spec, read_header
+
+        try:
+            objects = objects_spec(args.heaps, read_header(args.heaps))
+        except DatasetError as e:
+            raise UsageError(str(e)) from None
     if objects is None:  # the set the checkpoint was trained on
         objects = trained_on(load(ckpt or default_path(args.model), args.model)["meta"])
     # the set, opened (and checked: a bad or missing one is one line) before any scene
@@ -187,9 +196,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if args.model != "selector":
             raise UsageError(f"eval {args.model}: --perception is for the selector")
         extra["perception"] = args.perception
-    metrics = model_module(args.model).evaluate(
-        args.model, args.count, args.seed, ckpt, objects=objects, **extra
-    )
+    if args.heaps is not None:
+        extra["heaps"] = Path(args.heaps)
+    try:
+        metrics = model_module(args.model).evaluate(
+            args.model, args.count, args.seed, ckpt, objects=objects, **extra
+        )
+    except DatasetError as e:  # a heap file that is none, or of another object set
+        raise UsageError(str(e)) from None
     if args.json:
         print(json.dumps(metrics))
     else:
@@ -323,6 +337,12 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         choices=("ground_truth", "image"),
         default="ground_truth",
         help="selector: what the episodes of the evaluation see",
+    )
+    e.add_argument(
+        "--heaps",
+        metavar="FILE",
+        help="occupancy: evaluate on this heap file's heaps (their start; the first --count) "
+        "instead of fresh scenes: the same heaps as a bench",
     )
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=_checkpoint_errors(cmd_eval))

@@ -21,7 +21,8 @@ pixels plus ``-log`` of the predicted mass inside the label (the quantity evalua
 last ``VALIDATION_SHARE`` of the scenes are held out: each epoch prints their mean mass
 inside the label.
 
-Evaluation: fresh test-split heaps, each seen both ways (``image``: sensor model and views;
+Evaluation: fresh test-split heaps (or a heap file's, the same heaps as a bench), each seen
+both ways (``image``: sensor model and views;
 ``ground_truth``: exact images and mesh), reports the mean predicted mass inside the true
 amodal mask over all heaps and over the heaps whose target is at most ``HIDDEN`` visible,
 the IoU with it of the most probable pixels holding half the mass, how often the visible
@@ -400,14 +401,36 @@ def _summary(rows: list[dict], visible: np.ndarray) -> dict:
     }
 
 
+def _heap_scenes(dataset, count: int | None, objects: str):
+    """(index, backend reset to the heap, observation with truth) for the first ``count``
+    heaps (all if None) of a loaded heap file, as :func:`~bt_search.learning.data.scenes`
+    gives drawn ones: each heap's settled start, through the sensor model."""
+    from bt_search.study.datasets import check_heaps
+
+    b = ds.scene_backend(dataset.meta.get("split", "test"), object_set=objects)
+    try:
+        check_heaps(dataset, b)
+        for i, heap in enumerate(dataset.heaps[:count]):
+            b.reset(heap)
+            yield i, b, b.observe_with_truth()
+    finally:
+        b.close()
+
+
 def evaluate(
-    kind: str, count: int | None, seed: int, checkpoint: Path | None, objects: str | None = None
+    kind: str,
+    count: int | None,
+    seed: int,
+    checkpoint: Path | None,
+    objects: str | None = None,
+    heaps: Path | None = None,
 ) -> dict:
     """The occupancy network on ``count`` fresh test-split heaps of ``objects`` (default:
-    the set the checkpoint was trained on), each seen as image-only runs and as
-    ground-truth runs see it (see the module docstring). The top-level numbers are the
-    image-only ones; ``ground_truth`` holds the same for exact images and mesh
-    descriptors."""
+    the set the checkpoint was trained on), or on the heaps of the heap file ``heaps``
+    (the first ``count``; all by default: the same heaps as a bench), each seen as
+    image-only runs and as ground-truth runs see it (see the module docstring). The
+    top-level numbers are the image-only ones; ``ground_truth`` holds the same for exact
+    images and mesh descriptors."""
     import torch
 
     from primitives.learned.checkpoint import default_path
@@ -417,9 +440,19 @@ def evaluate(
     torch.set_num_threads(1)
     model = load_occupancy(checkpoint or default_path("occupancy"))
     objects = objects or ds.trained_on(model.meta)
-    count = count or 100
+    if heaps is not None:
+        from bt_search.study.datasets import load_heaps
+
+        dataset = load_heaps(heaps)
+        split = dataset.meta.get("split", "test")
+        source = _heap_scenes(dataset, count, objects)
+        where = {"heaps": str(heaps), "split": split}
+    else:
+        count = count or 100
+        source = ds.scenes(count, seed, "test", objects=objects)
+        where = {"seed": seed, "split": "test"}
     image, truth, visible = [], [], []
-    for _, b, obs in ds.scenes(count, seed, "test", objects=objects):
+    for _, b, obs in source:
         gt = obs.ground_truth
         target = gt.by_id(gt.target_id)
         amodal = np.asarray(target.amodal, bool)
@@ -436,10 +469,9 @@ def evaluate(
     return {
         **_summary(image, vis),
         "ground_truth": _summary(truth, vis),
-        "scenes": count,
+        "scenes": len(image),
         "hidden_scenes": int((vis <= HIDDEN).sum()),
         "hidden": HIDDEN,
-        "seed": seed,
-        "split": "test",
+        **where,
         "objects": objects,
     }
