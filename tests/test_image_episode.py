@@ -84,12 +84,12 @@ def test_run_with_image_perception_from_the_command_line(capsys, tmp_path):
         "split": "test",
         "object_set": "concave",
     }
-    # the image pipeline's four, and the shipped models of issue 22 where they ship (the
-    # selector does, the occupancy network not yet)
+    # the image pipeline's four, and the shipped models of issue 22 (the selector and the
+    # occupancy network)
     from primitives.learned.checkpoint import digests
 
     assert {"segmenter", "recognizer", "gqcnn-pj", "gqcnn-suction"} <= set(record["models"])
-    assert record["models"] == digests() and "occupancy" not in record["models"]
+    assert record["models"] == digests() and {"occupancy", "selector"} <= set(record["models"])
     assert all(record["models"].values())
     saved = json.loads((tmp_path / "result.json").read_text())
     assert saved["models"] == record["models"]

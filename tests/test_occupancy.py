@@ -307,6 +307,39 @@ def test_eval_on_a_heap_files_heaps(checkpoint, tmp_path, capsys):
     assert str(bad) in err and "\n" not in err
 
 
+def test_the_shipped_network_finds_a_half_hidden_target(convex_backend):
+    """models/occupancy.pt on a hand-built heap, the target all but hidden under a box (4%
+    of it shows): with images and with ground truth most of the predicted mass lies
+    inside the target's whole silhouette (a uniform guess over the heap puts a sixth
+    there; the network 0.85 and 0.88 when written), and the box on it covers far more
+    than the box in the corner (the first to remove)."""
+    from primitives.learned.checkpoint import default_path
+
+    b = convex_backend
+    b.reset(covered_heap(b, shift=0.03))
+    model = occ.load_occupancy(default_path("occupancy"))
+    for source in learn.SOURCES:
+        obs = b.observe_with_truth(noisy=source == "views")
+        gt = obs.ground_truth
+        if source == "views":
+            d = occ.descriptor_from_views(obs.target_views, obs.K, obs.T_world_camera, obs.bin)
+        else:
+            m = gt.by_id(0).mesh
+            args = (obs.K, obs.T_world_camera, obs.bin, obs.depth.shape)
+            d = occ.descriptor_from_mesh(m.vertices, m.faces, *args)
+        ev = occ.observation_evidence(obs, source)
+        dist = model.predict(obs.depth, obs.K, obs.T_world_camera, obs.bin, d, ev)
+        amodal = np.asarray(gt.by_id(0).amodal, bool)
+        heap = np.zeros(amodal.shape, bool)
+        for o in gt.objects:
+            heap |= np.asarray(o.modal, bool)
+        assert gt.by_id(0).visible_fraction <= learn.HIDDEN  # issue 22's hidden case
+        assert amodal[heap].mean() < 0.3  # what a uniform guess over the heap would get
+        assert dist[amodal].sum() > 0.6, source
+        cover, other = (float(dist[np.asarray(gt.by_id(i).modal, bool)].sum()) for i in (1, 2))
+        assert cover > 3 * other, source
+
+
 def test_digests_name_occupancy_only_where_its_checkpoint_is(tmp_path, monkeypatch, checkpoint):
     """Image-only records made before the occupancy model keep matching a resume: its
     digest is recorded only where its checkpoint exists."""

@@ -180,30 +180,38 @@ def cmd_eval(args: argparse.Namespace) -> int:
     objects = args.objects
     if args.heaps is not None and args.model != "occupancy":
         raise UsageError(f"eval {args.model}: --heaps is for occupancy")
-    if args.heaps is not None and objects is None:  # the set the heaps were drawn from
-        from bt_search.study.datasets import objects_spec, read_header
+    dataset = None
+    if args.heaps is not None:  # loaded, and (below) checked against its object set
+        from bt_search.study.datasets import load_heaps, objects_spec
 
         try:
-            objects = objects_spec(args.heaps, read_header(args.heaps))
+            dataset = load_heaps(args.heaps)
+            objects = objects or objects_spec(args.heaps, dataset.meta)
         except DatasetError as e:
             raise UsageError(str(e)) from None
     if objects is None:  # the set the checkpoint was trained on
         objects = trained_on(load(ckpt or default_path(args.model), args.model)["meta"])
     # the set, opened (and checked: a bad or missing one is one line) before any scene
-    make_backend("pybullet", **with_objects({}, objects)).close()
+    backend = make_backend("pybullet", **with_objects({}, objects))
+    try:
+        if dataset is not None:
+            from bt_search.study.datasets import check_heaps
+
+            check_heaps(dataset, backend)
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    finally:
+        backend.close()
     extra = {}
     if args.perception != "ground_truth":
         if args.model != "selector":
             raise UsageError(f"eval {args.model}: --perception is for the selector")
         extra["perception"] = args.perception
-    if args.heaps is not None:
-        extra["heaps"] = Path(args.heaps)
-    try:
-        metrics = model_module(args.model).evaluate(
-            args.model, args.count, args.seed, ckpt, objects=objects, **extra
-        )
-    except DatasetError as e:  # a heap file that is none, or of another object set
-        raise UsageError(str(e)) from None
+    if dataset is not None:
+        extra["heaps"] = dataset
+    metrics = model_module(args.model).evaluate(
+        args.model, args.count, args.seed, ckpt, objects=objects, **extra
+    )
     if args.json:
         print(json.dumps(metrics))
     else:

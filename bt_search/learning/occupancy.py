@@ -405,11 +405,8 @@ def _heap_scenes(dataset, count: int | None, objects: str):
     """(index, backend reset to the heap, observation with truth) for the first ``count``
     heaps (all if None) of a loaded heap file, as :func:`~bt_search.learning.data.scenes`
     gives drawn ones: each heap's settled start, through the sensor model."""
-    from bt_search.study.datasets import check_heaps
-
     b = ds.scene_backend(dataset.meta.get("split", "test"), object_set=objects)
     try:
-        check_heaps(dataset, b)
         for i, heap in enumerate(dataset.heaps[:count]):
             b.reset(heap)
             yield i, b, b.observe_with_truth()
@@ -423,11 +420,12 @@ def evaluate(
     seed: int,
     checkpoint: Path | None,
     objects: str | None = None,
-    heaps: Path | None = None,
+    heaps=None,
 ) -> dict:
     """The occupancy network on ``count`` fresh test-split heaps of ``objects`` (default:
-    the set the checkpoint was trained on), or on the heaps of the heap file ``heaps``
-    (the first ``count``; all by default: the same heaps as a bench), each seen as
+    the set the checkpoint was trained on), or on the heaps of a loaded and checked heap
+    file ``heaps`` (a ``bt_search.study.datasets.HeapDataset``: its ``path``, ``heaps``
+    and header ``meta``; the first ``count``, all by default: the heaps a bench ran), each seen as
     image-only runs and as ground-truth runs see it (see the module docstring). The
     top-level numbers are the image-only ones; ``ground_truth`` holds the same for exact
     images and mesh descriptors."""
@@ -441,12 +439,8 @@ def evaluate(
     model = load_occupancy(checkpoint or default_path("occupancy"))
     objects = objects or ds.trained_on(model.meta)
     if heaps is not None:
-        from bt_search.study.datasets import load_heaps
-
-        dataset = load_heaps(heaps)
-        split = dataset.meta.get("split", "test")
-        source = _heap_scenes(dataset, count, objects)
-        where = {"heaps": str(heaps), "split": split}
+        source = _heap_scenes(heaps, count, objects)
+        where = {"heaps": str(heaps.path), "split": heaps.meta.get("split", "test")}
     else:
         count = count or 100
         source = ds.scenes(count, seed, "test", objects=objects)

@@ -14,11 +14,12 @@ Status = py_trees.common.Status
 class PredictOccupancy(_Perceiving, leaf_name="predict_occupancy"):
     """Predict where the target's whole silhouette (hidden parts included) lies in this look.
 
-    The occupancy network (``models/occupancy.pt``) sees the depth image and a descriptor
-    of the target's shape: its reference views' silhouettes where the observation has
-    them (``--perception image``, a robot), else its mesh from the ground truth (the
-    paper's simulation). It never reads the target's pose or any mask of it, so it
-    predicts from the images in ground-truth runs too. Computed once per look.
+    The occupancy network (``models/occupancy.pt``) sees the depth image, a descriptor
+    of the target's shape and where the target shows: its reference views' silhouettes
+    and colours where the observation has them (``--perception image``, a robot), else
+    its mesh and visible mask from the ground truth (the paper's simulation). It never
+    reads the target's pose or its amodal mask, so it predicts from what a camera sees
+    in ground-truth runs too. Computed once per look.
     SUCCESS: ``occupancy`` holds the distribution (an ``OccupancyEstimate``: an (H,W)
     map summing to 1 over the bin), which ``rank_objects: {order: occupancy}`` ranks by.
     """
