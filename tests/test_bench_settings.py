@@ -179,7 +179,7 @@ def test_the_supervisor_is_recorded_for_the_trees_that_ask(heap_file, tmp_path, 
 def test_a_resume_with_other_checkpoints_is_refused(heap_file, tmp_path, capsys, monkeypatch):
     """An image-only bench records its checkpoints' digests; the same command with
     BT_SEARCH_MODELS naming a folder where one checkpoint differs is refused, naming it."""
-    from primitives.learned.checkpoint import MODELS_DIR, digests
+    from primitives.learned.checkpoint import digests
 
     out = tmp_path / "out"
     argv = ["bench", str(TREES / "largest_first.yaml"), "--heaps", str(heap_file)]
@@ -189,17 +189,50 @@ def test_a_resume_with_other_checkpoints_is_refused(heap_file, tmp_path, capsys,
     (entry,) = json.loads((out / "summary.json").read_text())["trees"]
     assert (entry["perception"], entry["models"]) == ("image", shipped)
     assert f"recognizer `{shipped['recognizer']}`" in (out / "summary.md").read_text()
+    err = _resume_with_a_checkpoint_changed("recognizer", argv, out, tmp_path, monkeypatch, capsys)
+    assert f"ran there with other checkpoints (recognizer={shipped['recognizer']}; now" in err
+
+
+def _resume_with_a_checkpoint_changed(kind, argv, out, tmp_path, monkeypatch, capsys) -> str:
+    """Run ``argv`` again with BT_SEARCH_MODELS naming a copy of models/ whose ``kind``
+    checkpoint differs: it must stop with one line (returned), leaving the records."""
+    from primitives.learned.checkpoint import FILES, MODELS_DIR
+
     other = tmp_path / "models"
     shutil.copytree(MODELS_DIR, other)
-    with open(other / "recognizer.pt", "ab") as fh:
+    with open(other / FILES[kind], "ab") as fh:
         fh.write(b"another")
     monkeypatch.setenv("BT_SEARCH_MODELS", str(other))
     before = (out / RESULTS).read_bytes()
     capsys.readouterr()
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
-    assert f"ran there with other checkpoints (recognizer={shipped['recognizer']}; now" in err
     assert len(err.splitlines()) == 1 and (out / RESULTS).read_bytes() == before
+    return err
+
+
+def test_a_ground_truth_bench_names_the_checkpoints_its_leaves_load(
+    heap_file, tmp_path, capsys, monkeypatch
+):
+    """With ground truth, a tree whose leaves load a learned model (xray.yaml: the
+    occupancy network) records that checkpoint's digest and the paper's trees record
+    none; a resume after the file changed is refused, naming it."""
+    from primitives.learned.checkpoint import MODELS_DIR, file_digest
+
+    shipped = file_digest(MODELS_DIR / "occupancy.pt")
+    out = tmp_path / "out"
+    trees = [str(TREES / "beyond" / "xray.yaml"), str(TREES / "largest_first.yaml")]
+    argv = ["bench", *trees, "--heaps", str(heap_file), "--workers", "1", "--out", str(out)]
+    assert main(argv) == 0
+    records = read_results(out / RESULTS)
+    by_tree = {r["tree"]: r for r in records}
+    assert by_tree["xray"]["models"] == {"occupancy": shipped}
+    assert "models" not in by_tree["largest_first"]
+    entries = {e["tree"]: e for e in json.loads((out / "summary.json").read_text())["trees"]}
+    assert entries["xray"]["models"] == {"occupancy": shipped}
+    assert f"occupancy `{shipped}`" in (out / "summary.md").read_text()
+    err = _resume_with_a_checkpoint_changed("occupancy", argv, out, tmp_path, monkeypatch, capsys)
+    assert f"xray.yaml ran there with other checkpoints (occupancy={shipped}; now" in err
 
 
 def test_the_tree_digest_covers_its_subtree_files(tmp_path):

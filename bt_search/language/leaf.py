@@ -147,6 +147,12 @@ class Leaf(py_trees.behaviour.Behaviour):
         for key in cls.WRITES:
             self.bb.register_key(key=key, access=py_trees.common.Access.WRITE)
 
+    def checkpoints(self) -> dict[str, str | None]:
+        """The learned models this leaf loads with its arguments: {checkpoint kind: its
+        path, or None for the shipped one}. A ground-truth bench records their digests
+        (an image-only one records every shipped model's). None here."""
+        return {}
+
     @classmethod
     def check_args(cls, args: dict[str, object], given: frozenset[str]) -> None:
         """Override to check combinations of arguments: raise ``ValueError(message)``.

@@ -27,6 +27,9 @@ class PredictOccupancy(_Perceiving, leaf_name="predict_occupancy"):
     READS = ("episode", "observation")
     WRITES = ("occupancy",)
 
+    def checkpoints(self) -> dict[str, str | None]:
+        return {"occupancy": None}
+
     def update(self) -> Status:
         obs = self.bb.observation
         with self.bb.episode.timed("perception"):

@@ -231,6 +231,20 @@ def _models() -> dict:
     return _WORKER["models"]
 
 
+def tree_models(tree: Any) -> dict[str, str | None]:
+    """Digests of the checkpoints a loaded tree's leaves load by their own arguments
+    (``Leaf.checkpoints``: the occupancy network, the action selector), by kind: what a
+    ground-truth record of it names in ``models`` (empty for the paper's trees)."""
+    from primitives.learned.checkpoint import default_path, file_digest
+
+    out: dict[str, str | None] = {}
+    for b in tree.root.iterate():
+        wanted = getattr(b, "checkpoints", None)
+        for kind, path in (wanted() if callable(wanted) else {}).items():
+            out[kind] = file_digest(path if path else default_path(kind))
+    return dict(sorted(out.items()))
+
+
 def _heap_for(item: dict):
     if item["path"] is not None:
         datasets = _WORKER["datasets"]
@@ -288,10 +302,18 @@ def run_unit(items: list[dict]) -> list[dict]:
                 # and who answered human_select (None for a tree that never asks)
                 record["tree_sha256"] = item.get("tree_sha256")
                 record["supervisor"] = spec
+                image = (_WORKER["backend_options"] or {}).get("perception") == "image"
                 if _WORKER["backend_options"]:
                     record["backend_options"] = _WORKER["backend_options"]
-                    if _WORKER["backend_options"].get("perception") == "image":
+                    if image:
                         record["models"] = _models()
+                if not image:  # the checkpoints the tree's own leaves load, if any
+                    cache = _WORKER.setdefault("tree_models", {})
+                    if item["tree_file"] not in cache:
+                        cache[item["tree_file"]] = tree_models(trees[item["tree_file"]])
+                    used = cache[item["tree_file"]]
+                    if used:
+                        record["models"] = used
                 if _WORKER.get("object_set") is not None:
                     record["object_set"] = _WORKER["object_set"]
         except Exception as e:  # noqa: BLE001 - recorded, reported at the end
@@ -678,9 +700,11 @@ def check_resume(
     resume whose settings differ from the finished records already in the file.
 
     ``expected``: per tree file of this command, its ``tree_sha256``, ``params`` (as
-    JSON), ``supervisor`` and ``asks`` (whether it has human_select); those are compared
-    with that tree's records. ``backend_options`` and ``models`` (checkpoint digests,
-    None unless perception is image) hold for the whole directory: every record there
+    JSON), ``supervisor``, ``asks`` (whether it has human_select) and ``models`` (the
+    digests of the checkpoints its leaves load: :func:`tree_models`, compared where
+    ``models`` is None); those are compared with that tree's records.
+    ``backend_options`` and ``models`` (checkpoint digests, None unless perception is
+    image) hold for the whole directory: every record there
     must have them. Error lines are not compared (a resume replaces them).
     """
     for rec, line in zip(scan.records, scan.lines, strict=True):
@@ -705,6 +729,9 @@ def check_resume(
                     f"{where}: {tree_file} ran there with {there}; this command gives {now}:"
                     " give the same --set, or use another --out"
                 )
+            used = exp.get("models") if models is None else None
+            if used:  # a ground-truth run of a tree with learned leaves
+                _check_models(rec, used, where, tree_file)
             if "supervisor" not in rec and exp["asks"]:
                 raise _not_recorded(where, tree_file, "supervisor")
             if rec.get("supervisor") != exp["supervisor"]:
@@ -721,14 +748,19 @@ def check_resume(
                 f" gives {_options_text(backend_options)}: use another --out"
             )
         if models is not None:
-            if "models" not in rec:
-                raise _not_recorded(where, tree_file, "checkpoints")
-            if rec["models"] != models:
-                there, now = _differences(rec["models"] or {}, models)
-                raise UsageError(
-                    f"{where}: {tree_file} ran there with other checkpoints ({there}; now"
-                    f" {now}): use another --out, or BT_SEARCH_MODELS=DIR with the ones there"
-                )
+            _check_models(rec, models, where, tree_file)
+
+
+def _check_models(rec: dict, models: dict, where: str, tree_file: str) -> None:
+    """Refuse a resume whose checkpoints' digests ``models`` are not the record's."""
+    if "models" not in rec:
+        raise _not_recorded(where, tree_file, "checkpoints")
+    if rec["models"] != models:
+        there, now = _differences(rec["models"] or {}, models)
+        raise UsageError(
+            f"{where}: {tree_file} ran there with other checkpoints ({there}; now"
+            f" {now}): use another --out, or BT_SEARCH_MODELS=DIR with the ones there"
+        )
 
 
 def run_bench(
@@ -798,6 +830,7 @@ def run_bench(
         if asks and supervisor is None:
             raise UsageError(f"{tree} has human_select: give --supervisor script:RULE")
         expected[str(tree)] = {
+            "models": tree_models(loaded),  # compared where the perception is ground truth
             "tree_sha256": tree_digest(loaded),
             "params": json.loads(json.dumps(loaded.params)),  # as a record reads back
             "supervisor": supervisor if asks else None,  # a tree that never asks has none

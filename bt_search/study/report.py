@@ -166,7 +166,7 @@ def tree_settings(results: list[dict]) -> list[dict]:
     ``perception`` (``ground_truth`` unless the backend options say otherwise),
     ``split``, ``backend_options``, ``object_set`` (the stamp ``{"name", "digest"}`` of
     the set the heaps were drawn from; ``{"name": "convex"}`` for records without one),
-    ``supervisor``, ``models`` (checkpoint digests, None without learned perception) and
+    ``supervisor``, ``models`` (checkpoint digests, None where no learned model ran) and
     ``episodes``. A bench makes one entry per tree file;
     more than one means a file put together from several runs. Fields an older
     bt_search did not record are None. Error lines are left out.

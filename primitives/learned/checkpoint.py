@@ -57,18 +57,25 @@ def default_path(kind: str) -> Path:
     return models_dir() / FILES[kind]
 
 
+def file_digest(path: str | Path) -> str | None:
+    """sha256 (first 16 hex digits) of a checkpoint file, None if it does not exist."""
+    import hashlib
+
+    path = Path(path)
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.exists() else None
+
+
 def digests() -> dict[str, str | None]:
     """sha256 (first 16 hex digits) of each default checkpoint file, None where missing:
     what a result made with the learned pipeline records of its models. The kinds of
     :data:`RECORDED_WHEN_PRESENT` appear only where their file exists."""
-    import hashlib
 
     out: dict[str, str | None] = {}
     for kind in KINDS:
         path = default_path(kind)
         if not path.exists() and kind in RECORDED_WHEN_PRESENT:
             continue
-        out[kind] = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.exists() else None
+        out[kind] = file_digest(path)
     cem = os.environ.get(CEM_ENV, "").strip()
     if cem:  # the GQ-CNNs' CEM size set over their checkpoints'
         out[CEM_RECORD] = cem.lower()
