@@ -340,6 +340,23 @@ def test_the_shipped_network_finds_a_half_hidden_target(convex_backend):
         assert cover > 3 * other, source
 
 
+def test_a_ground_truth_run_names_the_occupancy_checkpoint(tmp_path, capsys):
+    """``bt-search run`` of xray.yaml with ground truth records the digest of the
+    occupancy checkpoint its leaves loaded, in the JSON and in result.json; a paper tree
+    records none."""
+    from bt_search.cli import main
+    from primitives.learned.checkpoint import default_path, file_digest
+
+    want = {"occupancy": file_digest(default_path("occupancy"))}
+    args = ["--heap-size", "4", "--seed", "3", "--objects", "convex", "--json"]
+    xray = str(TREES / "beyond" / "xray.yaml")
+    assert main(["run", xray, *args, "--out", str(tmp_path / "x")]) == 0
+    assert json.loads(capsys.readouterr().out)["models"] == want
+    assert json.loads((tmp_path / "x" / "result.json").read_text())["models"] == want
+    assert main(["run", str(TREES / "largest_first.yaml"), *args]) == 0
+    assert "models" not in json.loads(capsys.readouterr().out)
+
+
 def test_digests_name_occupancy_only_where_its_checkpoint_is(tmp_path, monkeypatch, checkpoint):
     """Image-only records made before the occupancy model keep matching a resume: its
     digest is recorded only where its checkpoint exists."""

@@ -211,7 +211,7 @@ def run_one(
             write_png(out / "after.png", draw_observation(after, caption=f"after: {verdict}"))
             if images:
                 write_png(out / "episode.png", contact_sheet(images))
-            record = {**result.to_json(), **provenance(backend_options)}
+            record = {**result.to_json(), **provenance(backend_options, tree)}
             (out / "result.json").write_text(json.dumps(record, indent=2) + "\n")
         return result, texts["tree"]
     finally:
@@ -239,20 +239,24 @@ def _seen(obs, view: tuple | None) -> dict:
     return {"masks": masks or (), "target_id": target}
 
 
-def provenance(options: dict | None) -> dict:
+def provenance(options: dict | None, tree=None) -> dict:
     """What a result record says of where it came from: the environment stamp, the backend
-    options given (as a bench record has them: the convex set left out), and with
-    image-only perception the checkpoints' digests."""
-    from bt_search.study.bench import recorded_options
+    options given (as a bench record has them: the convex set left out), and the
+    checkpoints' digests: with image-only perception all of them, else those the loaded
+    ``tree``'s own leaves load (none for the paper's trees), as a bench records them."""
+    from bt_search.study.bench import recorded_options, tree_models
 
     out: dict = {"environment": environment()}
     options = recorded_options(options)
+    image = bool(options) and options.get("perception") == "image"
     if options:
         out["backend_options"] = dict(options)
-        if options.get("perception") == "image":
-            from primitives.learned.checkpoint import digests
+    if image:
+        from primitives.learned.checkpoint import digests
 
-            out["models"] = digests()
+        out["models"] = digests()
+    elif tree is not None and tree_models(tree):
+        out["models"] = tree_models(tree)
     return out
 
 
@@ -380,7 +384,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     if robot.get("dry_run"):
         return _print_dry_run(args, [], result)
     if args.json:
-        print(json.dumps({**result.to_json(), **provenance(options)}))
+        from bt_search.language.loader import load_tree
+        from bt_search.language.params import parse_overrides
+
+        tree = load_tree(args.file, parse_overrides(args.set or []))  # what run_one ran
+        print(json.dumps({**result.to_json(), **provenance(options, tree)}))
     else:
         _print_result(result, out, robot=bool(robot))
         if trace is not None:
