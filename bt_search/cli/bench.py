@@ -145,7 +145,7 @@ def trace_first(
         else:
             heap, size, seed = None, item["size"], item["seed"]
         ref = {"heap_file": item["heap_file"], "index": item["index"]}
-        result, _ = run_one(
+        result, _, _ = run_one(
             item["tree_file"],
             size,
             seed,

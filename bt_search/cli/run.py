@@ -45,7 +45,8 @@ def run_one(
     backend_options: dict | None = None,
     heap_meta: dict | None = None,
 ):
-    """Load, generate the heap (or take ``heap``), run; returns (result, final tree text).
+    """Load, generate the heap (or take ``heap``), run; returns (result, final tree text,
+    the loaded tree).
 
     ``out``: pictures and result.json go there; ``trace``: the episode's trace
     (``docs/traces.md``) goes there. ``heap_ref`` names a dataset's heap in the trace.
@@ -213,7 +214,7 @@ def run_one(
                 write_png(out / "episode.png", contact_sheet(images))
             record = {**result.to_json(), **provenance(backend_options, tree)}
             (out / "result.json").write_text(json.dumps(record, indent=2) + "\n")
-        return result, texts["tree"]
+        return result, texts["tree"], tree
     finally:
         if server is not None:
             server.stop()
@@ -255,8 +256,10 @@ def provenance(options: dict | None, tree=None) -> dict:
         from primitives.learned.checkpoint import digests
 
         out["models"] = digests()
-    elif tree is not None and tree_models(tree):
-        out["models"] = tree_models(tree)
+    elif tree is not None:
+        used = tree_models(tree)
+        if used:
+            out["models"] = used
     return out
 
 
@@ -361,7 +364,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     seed = 0 if seed is None else seed
     robot = robot_options(args)
     try:
-        result, _ = run_one(
+        result, _, tree = run_one(
             args.file,
             heap_size,
             seed,
@@ -384,10 +387,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     if robot.get("dry_run"):
         return _print_dry_run(args, [], result)
     if args.json:
-        from bt_search.language.loader import load_tree
-        from bt_search.language.params import parse_overrides
-
-        tree = load_tree(args.file, parse_overrides(args.set or []))  # what run_one ran
         print(json.dumps({**result.to_json(), **provenance(options, tree)}))
     else:
         _print_result(result, out, robot=bool(robot))
@@ -430,7 +429,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(
         f"Largest-First + Pushing ({shown}) on a {args.heap_size}-object heap, seed {args.seed}\n"
     )
-    result, final_tree = run_one(
+    result, final_tree, _ = run_one(
         tree_file,
         args.heap_size,
         args.seed,

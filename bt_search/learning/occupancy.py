@@ -183,13 +183,9 @@ def _read_cropped(sets: list[Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     xs, labels, descs = [], [], []
     for d in sets:
         for shard in ds.iter_shards(d, ("x", "evidence", "amodal", "descriptor")):
-            crop = (slice(None), slice(v0, v1), slice(u0, u1))
-            xs.append(
-                np.concatenate(
-                    [shard["x"][:, :, v0:v1, u0:u1], shard["evidence"][crop][:, None]], 1
-                )
-            )
-            labels.append(shard["amodal"][crop])
+            planes = [shard["x"][..., v0:v1, u0:u1], shard["evidence"][:, None, v0:v1, u0:u1]]
+            xs.append(np.concatenate(planes, 1))
+            labels.append(shard["amodal"][:, v0:v1, u0:u1])
             descs.append(shard["descriptor"].astype(np.float32))
     return np.concatenate(xs), np.concatenate(labels), np.concatenate(descs)
 

@@ -72,11 +72,10 @@ class RankObjects(Leaf, leaf_name="rank_objects"):
     )
     READS = ("episode", "observation", "masks", "target_id", "occupancy")
     WRITES = ("priority",)
+    FAILURE_MODE = "no_action"
 
     def checkpoints(self) -> dict[str, str | None]:
         return {"occupancy": None} if self.args["order"] == "occupancy" else {}
-
-    FAILURE_MODE = "no_action"
 
     def update(self) -> Status:
         masks = list(self.bb.masks)

@@ -386,11 +386,10 @@ class ChooseAction(Leaf, leaf_name="choose_action"):
     )
     READS = ("episode", "observation", "masks", "target_id")
     WRITES = ("action",)
+    FAILURE_MODE = "no_action"
 
     def checkpoints(self) -> dict[str, str | None]:
         return {"selector": str(self.args["model"]) if self.args["model"] else None}
-
-    FAILURE_MODE = "no_action"
 
     def setup(self, **kwargs) -> None:
         super().setup(**kwargs)

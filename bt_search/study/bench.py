@@ -307,13 +307,8 @@ def run_unit(items: list[dict]) -> list[dict]:
                     record["backend_options"] = _WORKER["backend_options"]
                     if image:
                         record["models"] = _models()
-                if not image:  # the checkpoints the tree's own leaves load, if any
-                    cache = _WORKER.setdefault("tree_models", {})
-                    if item["tree_file"] not in cache:
-                        cache[item["tree_file"]] = tree_models(trees[item["tree_file"]])
-                    used = cache[item["tree_file"]]
-                    if used:
-                        record["models"] = used
+                if not image and item.get("tree_models"):  # what the tree's leaves load
+                    record["models"] = item["tree_models"]
                 if _WORKER.get("object_set") is not None:
                     record["object_set"] = _WORKER["object_set"]
         except Exception as e:  # noqa: BLE001 - recorded, reported at the end
@@ -870,9 +865,11 @@ def run_bench(
     done = {item_key(r) for r in finished if "error" not in r}
     items = work_items([str(t) for t in trees], sources)
     for it in items:
-        # picklable: who answers human_select, and the tree file's digest for the record
+        # picklable: who answers human_select, and the tree file's digest and its leaves'
+        # checkpoints' digests for the record
         it["supervisor"] = expected[it["tree_file"]]["supervisor"]
         it["tree_sha256"] = expected[it["tree_file"]]["tree_sha256"]
+        it["tree_models"] = expected[it["tree_file"]]["models"]
     todo = [it for it in items if item_key(it) not in done]
     # episodes that raised last time run again; their error lines make way for the records
     retried = {item_key(r) for r in finished if "error" in r} & {item_key(it) for it in todo}
