@@ -75,6 +75,10 @@ from bt_search.run.state import FAILURE_MODES
 from primitives.types import PRIMITIVES
 
 KIND = "selector"
+MEMORY = "places"
+"""How the data's memory features (``failed_here``, ``pushed_here``, ``acted_last``) were
+kept with images: by the place each action acted on (``bt_search.leaves.selector``). Image
+data without it were logged when those features were 0 with images, and are refused."""
 TREES = Path(__file__).resolve().parents[2] / "trees"
 TREE = TREES / "beyond" / "learned.yaml"
 BASELINE = TREES / "largest_first_push.yaml"
@@ -347,6 +351,7 @@ def make_data(
         perception=perception,
         sizes=list(sizes),
         features=list(FEATURES),
+        memory=MEMORY,
         outcomes=list(OUTCOMES),
         behaviours=list(BEHAVIOURS),
         failure_modes=list(FAILURE_MODES),
@@ -458,6 +463,11 @@ class Transitions:
                 raise UsageError(
                     f"{d}: logged with other features than this build computes "
                     f"({n} against {len(FEATURES)}): make it again"
+                )
+            if meta.get("perception") == "image" and meta.get("memory") != MEMORY:
+                raise UsageError(
+                    f"{d}: image data logged before the episode's memory was kept by place "
+                    "(failed_here, pushed_here and acted_last were 0 with images): make it again"
                 )
             for key in ("object_set", "perception"):
                 if _same(meta.get(key), metas[0].get(key)) is False:

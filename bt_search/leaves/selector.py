@@ -46,7 +46,7 @@ from bt_search.leaves.ranking import occluder_scores
 from bt_search.leaves.words import counted, named
 from bt_search.run.planning import GRASP_POLICIES, PLANNERS, resolve_planner
 from bt_search.run.state import masks_are_objects
-from primitives.geometry import deproject_depth
+from primitives.geometry import deproject_depth, project_points
 from primitives.types import PRIMITIVES, Action, ObjectMask, Observation
 
 Status = py_trees.common.Status
@@ -73,9 +73,9 @@ CANDIDATE_FEATURES = (
     "height_rank",  # rank by top height (0 highest), / objects
     "target_distance",  # pixels from its mask to the target's, / 100 (2 if no target seen)
     "wall_distance",  # its centre's distance to the nearest bin wall, decimetres
-    "failed_here",  # grasps that failed on it earlier in the episode (ground-truth ids)
-    "pushed_here",  # pushes on it earlier in the episode (ground-truth ids)
-    "acted_last",  # the previous action was on it (ground-truth ids)
+    "failed_here",  # grasps that failed on it earlier in the episode (images: by place)
+    "pushed_here",  # pushes on it earlier in the episode (images: by place)
+    "acted_last",  # the previous action was on it (images: by place)
 )
 STATE_FEATURES = (
     "target_visible",  # a target was recognised in this look
@@ -174,6 +174,58 @@ def propose(
     return out
 
 
+MEMORY_RADIUS_PX = 8
+"""With images, how far (pixels) from an earlier action's place a mask may lie and still
+be the object it acted on (a grasp's place is its jaw centre or suction contact, a push's
+where its tool stopped)."""
+
+
+def _steps_on_masks(obs: Observation, masks: list[ObjectMask], steps: list) -> list[int | None]:
+    """The mask of this look that each earlier step acted on, or None. With ground truth
+    mask ids are object ids and persist across looks: a step's chosen id (if it is still
+    seen). With images a mask id names a segment of one look only, so a step is placed
+    instead: the mask its action's place projects into (or the nearest within
+    :data:`MEMORY_RADIUS_PX`), so that failed grasps and pushes stay counted on the
+    object as a robot would track it from its own commands, without ground truth."""
+    if masks_are_objects(obs):
+        seen = {m.id for m in masks}
+        return [s.chosen if s.chosen in seen else None for s in steps]
+    if not steps or not masks:
+        return [None] * len(steps)
+    labels = np.full(obs.depth.shape, -1, np.int32)
+    for m in masks:
+        labels[m.mask] = m.id
+    points = []
+    for s in steps:
+        a = s.action
+        point = getattr(a, "center", None) or getattr(a, "point", None) or getattr(a, "end", None)
+        if s.primitive != "push" and not failed_grasp(s):
+            point = None  # it lifted what it grasped: nothing of it is left to see
+        points.append(point if point is not None else (np.nan, np.nan, np.nan))
+    uv, z = project_points(obs.K, obs.T_world_camera, np.asarray(points, dtype=float))
+    H, W = labels.shape
+    r = MEMORY_RADIUS_PX
+    out: list[int | None] = []
+    for (u, v), zz in zip(uv, z, strict=True):
+        if not (np.isfinite(u) and np.isfinite(v) and zz > 0):
+            out.append(None)
+            continue
+        ui, vi = int(round(u)), int(round(v))
+        if 0 <= ui < W and 0 <= vi < H and labels[vi, ui] >= 0:
+            out.append(int(labels[vi, ui]))
+            continue
+        v0, v1, u0, u1 = max(vi - r, 0), min(vi + r + 1, H), max(ui - r, 0), min(ui + r + 1, W)
+        win = labels[v0:v1, u0:u1]
+        if v0 >= v1 or u0 >= u1 or not (win >= 0).any():
+            out.append(None)
+            continue
+        vv, uu = np.nonzero(win >= 0)
+        d2 = (vv + v0 - vi) ** 2 + (uu + u0 - ui) ** 2
+        k = int(np.argmin(d2))
+        out.append(int(win[vv[k], uu[k]]) if d2[k] <= r * r else None)
+    return out
+
+
 def candidate_features(
     obs: Observation,
     masks: list[ObjectMask],
@@ -225,18 +277,19 @@ def candidate_features(
         i: r for r, i in enumerate(sorted(per_mask, key=lambda i: (-per_mask[i]["top"], i)))
     }
 
-    # the episode's memory of each object (ids persist across looks only with ground truth)
-    ids_persist = masks_are_objects(obs)
+    # the episode's memory of each object: by id with ground truth, by place with images
     failed: dict[int, int] = {}
     pushed: dict[int, int] = {}
-    if ids_persist:
-        for s in steps:
-            if s.primitive == "push":
-                pushed[s.chosen] = pushed.get(s.chosen, 0) + 1
-            elif failed_grasp(s):
-                failed[s.chosen] = failed.get(s.chosen, 0) + 1
+    on = _steps_on_masks(obs, masks, steps)
+    for s, oid in zip(steps, on, strict=True):
+        if oid is None:
+            continue
+        if s.primitive == "push":
+            pushed[oid] = pushed.get(oid, 0) + 1
+        elif failed_grasp(s):
+            failed[oid] = failed.get(oid, 0) + 1
     last = steps[-1] if steps else None
-    acted_last = last.chosen if (last is not None and ids_persist) else None
+    acted_last = on[-1] if on else None
 
     v_t = max(
         (c.quality for c in candidates if c.object_id == target_id and c.primitive != "push"),
