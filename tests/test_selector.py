@@ -293,3 +293,77 @@ def test_selector_only_options_are_refused_elsewhere(tmp_path, capsys):
     assert main(["eval", "segmenter", "--perception", "image"]) == 2
     assert "--perception is for the selector" in capsys.readouterr().err
     assert not (tmp_path / "d").exists() and not (tmp_path / "s").exists()
+
+
+def test_with_images_the_memory_features_follow_each_action_by_place(convex_backend):
+    """With images a mask id names one look's segment only, so ``failed_here``,
+    ``pushed_here`` and ``acted_last`` follow an earlier action by its place: a failed jaw
+    grasp at one object's centre counts on the mask there (whatever id that mask had when
+    the grasp was made), a push on the mask where its tool stopped, and a grasp that lifted
+    its object counts on nothing. With ground truth the same steps count by their ids."""
+    import dataclasses
+
+    from bt_search.leaves.selector import Candidate
+    from bt_search.run.state import StepRecord
+    from primitives.geometry import deproject_depth
+    from primitives.types import ParallelJawGrasp, Push, SuctionGrasp
+
+    b = convex_backend
+    b.generate_heap(6, 3)
+    obs = b.observe()
+    gt = [o for o in obs.ground_truth.objects if o.modal.sum() >= 200][:3]
+    assert len(gt) == 3
+    points = deproject_depth(obs.depth, obs.K, obs.T_world_camera)
+
+    def place(o):  # the world point under the pixel of the mask nearest its centroid
+        vv, uu = np.nonzero(o.modal)
+        k = int(np.argmin((vv - vv.mean()) ** 2 + (uu - uu.mean()) ** 2))
+        return tuple(float(x) for x in points[vv[k], uu[k]])
+
+    a, p, lifted = (place(o) for o in gt)
+    steps = [
+        StepRecord("parallel_jaw", gt[0].id, 0.4, "nothing", 0.0, False, mask=7,
+                   action=ParallelJawGrasp(7, a, (1.0, 0.0, 0.0), (0.0, 0.0, -1.0), 0.03)),
+        StepRecord("suction", gt[2].id, 0.9, "lifted", 0.0, False, mask=8,
+                   action=SuctionGrasp(8, lifted, (0.0, 0.0, -1.0))),
+        StepRecord("push", gt[1].id, 1.0, "moved", 0.0, False, mask=9,
+                   action=Push(9, (p[0] - 0.05, p[1], p[2]), p)),
+    ]  # fmt: skip
+    # this look's masks carry other ids than the look the steps were made on
+    masks = [ObjectMask.from_mask(10 + k, o.modal) for k, o in enumerate(gt)]
+    cands = [Candidate("push", m.id, 1.0) for m in masks]
+    col = {n: FEATURES.index(n) for n in ("failed_here", "pushed_here", "acted_last")}
+    image_obs = dataclasses.replace(obs, ground_truth=None)
+    rows = leaf_module.candidate_features(image_obs, masks, None, cands, steps, 6, 1)
+    assert rows[:, col["failed_here"]].tolist() == [1, 0, 0]
+    assert rows[:, col["pushed_here"]].tolist() == [0, 1, 0]
+    assert rows[:, col["acted_last"]].tolist() == [0, 1, 0]
+    # ground truth: ids persist, and the steps' ids (7, 8, 9 as masks) are objects here
+    gt_steps = [dataclasses.replace(s, mask=None) for s in steps]
+    gt_masks = [ObjectMask.from_mask(o.id, o.modal) for o in gt]
+    gt_cands = [Candidate("push", m.id, 1.0) for m in gt_masks]
+    rows = leaf_module.candidate_features(obs, gt_masks, None, gt_cands, gt_steps, 6, 1)
+    assert rows[:, col["failed_here"]].tolist() == [1, 0, 0]
+    assert rows[:, col["pushed_here"]].tolist() == [0, 1, 0]
+    assert rows[:, col["acted_last"]].tolist() == [0, 1, 0]
+
+
+def test_image_data_logged_without_the_memory_by_place_are_refused(data, tmp_path):
+    """Image selector data from before the memory was kept by place (its features were 0
+    there) are refused in one line naming the set; ground-truth data need no such stamp."""
+    import shutil
+
+    from bt_search.errors import UsageError
+
+    old = tmp_path / "old_image"
+    shutil.copytree(data, old)
+    meta = json.loads((old / "meta.json").read_text())
+    meta["perception"] = "image"
+    meta.pop("memory", None)
+    (old / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(UsageError, match="before the episode's memory was kept by place") as e:
+        learn.Transitions(old)
+    assert str(old) in str(e.value) and "\n" not in str(e.value)
+    meta["memory"] = learn.MEMORY
+    (old / "meta.json").write_text(json.dumps(meta))
+    assert len(learn.Transitions(old)) == len(learn.Transitions(data))
