@@ -38,47 +38,38 @@ import primitives  # noqa: E402,F401  first: pins the CPU kernels before numpy l
 
 import numpy as np  # noqa: E402
 
-from bt_search.learning import data as ds  # noqa: E402
-from bt_search.learning.grasps import plan_masks, rollout  # noqa: E402
+from bt_search.learning.grasps import first_look_plans, rollout  # noqa: E402
 from primitives.learned.checkpoint import default_path  # noqa: E402
-from primitives.learned.gqcnn import DepthImage, load_gqcnn  # noqa: E402
+from primitives.learned.gqcnn import load_gqcnn  # noqa: E402
 
 
 def samples(count: int, seed: int) -> list[dict]:
     policy = load_gqcnn(default_path("gqcnn-pj"), "gqcnn-pj")
     rows: list[dict] = []
-    for i, b, obs in ds.scenes(count, seed, "train"):
-        img = DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
-        objects = obs.ground_truth.objects
-        for mid, mask in plan_masks(obs, "learned", limit=6):
-            obj = objects[int(np.argmax([int((o.modal & mask).sum()) for o in objects]))]
-            g, _ = policy.plan(img, obs.K, obs.T_world_camera, mask, mid, obs.bin.floor_z, seed=i)
-            if g is None:
-                continue
-            _, cand, q, _ = policy.last
-            order = np.argsort(-q, kind="stable")
-            scored = order[: max(1, int((q >= 0).sum()))]
-            rng = np.random.default_rng([seed, i, mid])
-            picks = [int(order[0]), *(int(k) for k in rng.choice(scored, size=3))]
-            vv, uu = np.nonzero(mask)
-            for n, k in enumerate(picks):
-                grasp = policy.grasp_of(k)
-                centre, axis = np.asarray(grasp.center), np.asarray(grasp.axis)
-                centroid = img.point(np.array([uu.mean()]), np.array([vv.mean()]),
-                                     np.array([cand.depth[k]]))[0]  # fmt: skip
-                rows.append(
-                    {
-                        "heap": i,
-                        "mask": int(mid),
-                        "chosen": n == 0,
-                        "quality": float(q[k]),
-                        "lifted": bool(rollout(b, grasp, of_object=False)),
-                        "to_centroid": _perpendicular(centroid - centre, axis),
-                        "to_mass": _perpendicular(obj.pose[:3, 3] - centre, axis),
-                        "model": obj.model,
-                    }
-                )
-        b.reset(b.heap)
+    for i, b, img, mid, mask, obj in first_look_plans(policy, count, seed):
+        _, cand, q, _ = policy.last
+        order = np.argsort(-q, kind="stable")
+        scored = order[: max(1, int((q >= 0).sum()))]
+        rng = np.random.default_rng([seed, i, mid])
+        picks = [int(order[0]), *(int(k) for k in rng.choice(scored, size=3))]
+        vv, uu = np.nonzero(mask)
+        for n, k in enumerate(picks):
+            grasp = policy.grasp_of(k)
+            centre, axis = np.asarray(grasp.center), np.asarray(grasp.axis)
+            centroid = img.point(np.array([uu.mean()]), np.array([vv.mean()]),
+                                 np.array([cand.depth[k]]))[0]  # fmt: skip
+            rows.append(
+                {
+                    "heap": i,
+                    "mask": int(mid),
+                    "chosen": n == 0,
+                    "quality": float(q[k]),
+                    "lifted": bool(rollout(b, grasp, of_object=False)),
+                    "to_centroid": _perpendicular(centroid - centre, axis),
+                    "to_mass": _perpendicular(obj.pose[:3, 3] - centre, axis),
+                    "model": obj.model,
+                }
+            )
     return rows
 
 

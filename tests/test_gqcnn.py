@@ -273,3 +273,22 @@ def test_missing_or_corrupt_checkpoint_is_one_line(tmp_path, monkeypatch, capsys
     assert main(["eval", "gqcnn-pj", "--checkpoint", str(bad)]) != 0
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(bad) in err, err
+
+
+def test_run_width_is_the_segment_width_along_the_jaw_axis():
+    """run_width: the width (m) of the mask through a jaw candidate's centre along its
+    axis, at the candidate's depth: a 40 px by 20 px block seen at 0.6 m with fx 500 is
+    0.048 m wide along u and 0.024 m along v."""
+    from primitives.learned.gqcnn.sampler import JawCandidates, MaskGeometry, run_width
+
+    K = np.array([[500.0, 0, 64], [0, 500.0, 48], [0, 0, 1]])
+    img = gq.DepthImage(np.full((96, 128), 0.6, np.float32), K, np.eye(4))
+    mask = np.zeros((96, 128), bool)
+    mask[38:58, 44:84] = True
+    one = np.ones(2)
+    c = JawCandidates(
+        64 * one, 48 * one, np.array([0.0, np.pi / 2]), 0.6 * one, 0.58 * one, 0.05 * one
+    )
+    w = run_width(img, MaskGeometry(mask), c)
+    np.testing.assert_allclose(w, [40 * 0.6 / 500, 20 * 0.6 / 500], atol=0.6 / 500)
+    assert run_width(img, MaskGeometry(mask), c.take(np.array([], int))).shape == (0,)

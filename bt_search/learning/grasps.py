@@ -855,6 +855,23 @@ def plan_masks(
     return [(i, m) for i, m, _ in (found if limit is None else found[:limit])]
 
 
+def first_look_plans(policy, count: int, seed: int, split: str = "train", limit: int = 6):
+    """For diagnostics of an image grasp policy: on ``count`` fresh scenes (4-20 objects,
+    seeded), the ``limit`` largest learned segments of the first look and ``policy``'s plan
+    on each. Yields ``(scene index, backend at the heap, depth image, mask id, mask, the
+    segment's majority true object)`` for each segment it found a grasp on, with the plan
+    in ``policy.last``; the backend is reset to the heap after each scene."""
+    for i, b, obs in ds.scenes(count, seed, split):
+        img = gq.DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
+        objects = obs.ground_truth.objects
+        for mid, mask in plan_masks(obs, "learned", limit=limit):
+            obj = objects[int(np.argmax([int((o.modal & mask).sum()) for o in objects]))]
+            g, _ = policy.plan(img, obs.K, obs.T_world_camera, mask, mid, obs.bin.floor_z, seed=i)
+            if g is not None:
+                yield i, b, img, mid, mask, obj
+        b.reset(b.heap)
+
+
 def fit_calibration(rows: list[tuple[float, bool]], l2: float = 1.0) -> tuple[float, float]:
     """Platt scaling ``(a, b)``: the logistic regression of rollout success on the logit of
     the network's probability, by damped Newton steps, with a ridge ``l2`` pulling towards

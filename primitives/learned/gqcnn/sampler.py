@@ -189,6 +189,19 @@ def jaw_from_lines(
     return JawCandidates(uc[idx], vc[idx], theta[idx] % np.pi, depth[idx], top[idx], opening[idx])
 
 
+def run_width(
+    img: DepthImage, geom: MaskGeometry, c: JawCandidates, reach: float = 0.1
+) -> np.ndarray:
+    """(N,) width (m) of the mask run through each jaw candidate's centre along its axis
+    (what the jaws' opening is fitted to; at most ``reach``): with the opening, how much
+    room each finger has beside the segment."""
+    if len(c) == 0:
+        return np.zeros(0)
+    px_per_m = img.fx / np.maximum(img.sample(c.u, c.v), 0.1)
+    t_lo, t_hi, _ = _segment_through(geom, c.u, c.v, c.theta, reach * px_per_m)
+    return (t_hi - t_lo) / px_per_m
+
+
 def sample_jaw_candidates(
     img: DepthImage,
     geom: MaskGeometry,
