@@ -175,9 +175,9 @@ def test_the_papers_rule_over_the_candidates_is_largest_first_push(convex_backen
     assert ours.success == paper.success and ours.n_actions >= 1
 
 
-def _area_model(path: Path, sign: float) -> Path:
+def _area_model(path: Path, sign: float, feature: str = "area") -> Path:
     """A fixed tiny selector whose Q grows with the candidate's visible area (sign +1) or
-    falls with it (-1): one hidden unit reading ``area``."""
+    falls with it (-1): one hidden unit reading ``area`` (or ``feature``)."""
     from primitives.learned.checkpoint import save
     from primitives.learned.selector import make_network
 
@@ -185,16 +185,14 @@ def _area_model(path: Path, sign: float) -> Path:
     with torch.no_grad():
         for p in net.parameters():
             p.zero_()
-        net.mlp[0].weight[0, FEATURES.index("area")] = 1.0
+        net.mlp[0].weight[0, FEATURES.index(feature)] = 1.0
         net.mlp[2].weight[0, 0] = sign
     config = {"n_features": len(FEATURES), "hidden": [1], "features": list(FEATURES)}
     return save(path, "selector", config, net.state_dict(), {"command": "test"})
 
 
-def test_the_choice_follows_the_models_weights(convex_backend, planner, episode_state, tmp_path):
-    """The leaf takes the candidate its model ranks first: with Q rising with area, an
-    action on the largest visible object; with Q falling, one on the smallest."""
-    b = convex_backend
+def _look(b):
+    """The first look at a convex heap of 6 (seed 3) and its true masks of 30 px or more."""
     b.generate_heap(6, 3)
     obs = b.observe()
     masks = tuple(
@@ -202,6 +200,14 @@ def test_the_choice_follows_the_models_weights(convex_backend, planner, episode_
         for m in (ObjectMask.from_mask(o.id, o.modal) for o in obs.ground_truth.objects)
         if m.area >= 30
     )
+    return obs, masks
+
+
+def test_the_choice_follows_the_models_weights(convex_backend, planner, episode_state, tmp_path):
+    """The leaf takes the candidate its model ranks first: with Q rising with area, an
+    action on the largest visible object; with Q falling, one on the smallest."""
+    b = convex_backend
+    obs, masks = _look(b)
     areas = {m.id: m.area for m in masks}
     assert len(set(areas.values())) == len(areas) >= 3
     chosen = {}
@@ -215,6 +221,36 @@ def test_the_choice_follows_the_models_weights(convex_backend, planner, episode_
         chosen[name] = BB.get("/action").object_id
     assert chosen["largest"] == max(areas, key=areas.get)
     assert chosen["smallest"] == min(areas, key=areas.get)
+
+
+def test_min_quality_keeps_the_model_from_grasps_planned_below_it(
+    convex_backend, planner, episode_state, tmp_path
+):
+    """A model that prefers the worst-planned grasp takes it; with ``min_quality`` above
+    that grasp's quality the leaf takes the worst one at or above it instead, and with
+    ``min_quality`` 1 it takes only a grasp of quality 1 or fails (``no_action``)."""
+    b = convex_backend
+    obs, masks = _look(b)
+    worst = str(_area_model(tmp_path / "worst.pt", -1.0, "quality"))
+
+    def choose(least: float):
+        BB.set("/observation", obs)
+        BB.set("/masks", masks)
+        BB.set("/target_id", None)
+        leaf = get_leaf("choose_action")(
+            model=worst, min_quality=least, primitives=["suction", "parallel_jaw"]
+        )
+        leaf.setup(backend=b, planner=planner)
+        return tick(leaf), BB.get("/action"), leaf
+
+    status, lowest, _ = choose(0.0)
+    assert status == S.SUCCESS
+    status, above, _ = choose(lowest.quality + 1e-3)
+    assert status == S.SUCCESS
+    assert above.quality >= lowest.quality + 1e-3
+    status, best, leaf = choose(1.0)  # only a grasp of quality 1, if any
+    assert (status == S.FAILURE and best is None) or best.quality >= 1.0
+    assert leaf.FAILURE_MODE == "no_action"
 
 
 def test_the_discount_is_a_training_option(data, tmp_path, capsys):

@@ -380,7 +380,8 @@ class ChooseAction(Leaf, leaf_name="choose_action"):
     loaded in ``setup`` (a missing or corrupt file is a one-line error). A push is
     planned only when chosen; an invalid one gives way to the next best candidate.
     SUCCESS: ``action`` holds the chosen action. FAILURE (failure mode ``no_action``):
-    nothing is visible, no candidate can be planned, or none has Q >= ``threshold``.
+    nothing is visible, no candidate can be planned, or none has Q >= ``threshold``
+    (grasps planned below ``min_quality`` are not taken; their features still count).
     """
 
     ARGS = (
@@ -396,6 +397,15 @@ class ChooseAction(Leaf, leaf_name="choose_action"):
             float,
             0.0,
             "least value Q of a candidate worth doing (0: any candidate that can be planned)",
+            minimum=0.0,
+            maximum=1.0,
+        ),
+        Arg(
+            "min_quality",
+            float,
+            0.0,
+            "least planned quality of a grasp worth trying (with images a calibrated lift "
+            "probability; 0: any grasp that can be planned; pushes are kept)",
             minimum=0.0,
             maximum=1.0,
         ),
@@ -500,6 +510,13 @@ class ChooseAction(Leaf, leaf_name="choose_action"):
                 int(i)
                 for i in sorted(range(len(candidates)), key=lambda i: (-decision.scores[i], i))
                 if decision.scores[i] >= self.args["threshold"]
+            ]
+        least = self.args["min_quality"]
+        if least > 0:
+            order = [
+                i
+                for i in order
+                if candidates[i].primitive == "push" or candidates[i].quality >= least
             ]
         masks_by_id = {m.id: m for m in masks}
         invalid = []

@@ -6,6 +6,7 @@ params:
   steps_per_object: 2 # 2N timesteps
   model: ""           # the selector checkpoint ("": the shipped models/selector.pt)
   threshold: 0.0      # least value Q worth doing (0: any action that can be planned)
+  min_quality: 0.0    # least planned quality of a grasp worth trying (0: any)
 root:
   selector:
     - target_extracted                      # SUCCESS ends the episode
@@ -27,8 +28,9 @@ root:
                       children:
                         - push_streak_below: {max: $push_limit}
                         - choose_action: {model: $model, threshold: $threshold,
+                                          min_quality: $min_quality,
                                           per_object: $steps_per_object}
                   - choose_action: {name: grasps only, model: $model, threshold: $threshold,
-                                    per_object: $steps_per_object,
+                                    min_quality: $min_quality, per_object: $steps_per_object,
                                     primitives: [suction, parallel_jaw]}
             - execute
