@@ -39,6 +39,16 @@ def failed_grasp(step) -> bool:
     return step.primitive != "push" and step.outcome != "lifted"
 
 
+def action_place(action) -> tuple[float, float, float] | None:
+    """The world point an action acted at: a jaw grasp's centre, a suction grasp's contact
+    or where a push's tool stopped (None for an action without one)."""
+    for name in ("center", "point", "end"):
+        point = getattr(action, name, None)
+        if point is not None:
+            return point
+    return None
+
+
 def failed_grasp_points(
     steps, object_id: int, obs
 ) -> dict[str, tuple[tuple[float, float, float], ...]]:
@@ -51,8 +61,7 @@ def failed_grasp_points(
     for s in steps:
         if (by_id and s.chosen != object_id) or not failed_grasp(s):
             continue
-        a = s.action
-        point = getattr(a, "center", None) or getattr(a, "point", None)
+        point = action_place(s.action)
         if point is not None:
             out.setdefault(s.primitive, []).append(tuple(map(float, point)))
     return {k: tuple(v) for k, v in out.items()}

@@ -40,7 +40,7 @@ import py_trees
 from bt_search.errors import SearchError
 from bt_search.language.args import Arg
 from bt_search.language.leaf import Leaf
-from bt_search.leaves.grasping import failed_grasp, failed_grasp_points
+from bt_search.leaves.grasping import action_place, failed_grasp, failed_grasp_points
 from bt_search.leaves.pushing import CENTER_ARG
 from bt_search.leaves.ranking import occluder_scores
 from bt_search.leaves.words import counted, named
@@ -197,8 +197,7 @@ def _steps_on_masks(obs: Observation, masks: list[ObjectMask], steps: list) -> l
         labels[m.mask] = m.id
     points = []
     for s in steps:
-        a = s.action
-        point = getattr(a, "center", None) or getattr(a, "point", None) or getattr(a, "end", None)
+        point = action_place(s.action)
         if s.primitive != "push" and not failed_grasp(s):
             point = None  # it lifted what it grasped: nothing of it is left to see
         points.append(point if point is not None else (np.nan, np.nan, np.nan))
