@@ -76,14 +76,16 @@ def samples(count: int, seed: int, others: int) -> list[dict]:
         pool = np.setdiff1d(np.flatnonzero(q >= 0), [best])
         rng = np.random.default_rng([seed, i, mid])
         picks = [best, *(int(k) for k in rng.choice(pool, min(others, len(pool)), False))]
-        widths = run_width(img, MaskGeometry(mask), cand.take(np.array(picks)))
+        c = cand.take(np.array(picks))
+        widths = run_width(img, MaskGeometry(mask), c)
+        # heights above the floor of the jaw centre and of the segment's top under it
+        centre_z = img.point(c.u, c.v, c.depth)[:, 2] - img.floor_z
+        top_z = img.point(c.u, c.v, c.top)[:, 2] - img.floor_z
         for n, k in enumerate(picks):
             b.reset(b.heap)
             b.start(policy.grasp_of(k))
             r = b.poll()
             msg = r.message if r is not None else ""
-            centre = img.point(cand.u[k : k + 1], cand.v[k : k + 1], cand.depth[k : k + 1])[0]
-            top = img.point(cand.u[k : k + 1], cand.v[k : k + 1], cand.top[k : k + 1])[0]
             rows.append(
                 {
                     "seed": seed,
@@ -96,9 +98,7 @@ def samples(count: int, seed: int, others: int) -> list[dict]:
                     "message": msg,
                     "margin": float((cand.opening[k] - widths[n]) / 2),
                     "below_top": float(cand.depth[k] - cand.top[k]),
-                    "relative_height": float(
-                        (centre[2] - img.floor_z) / max(top[2] - img.floor_z, 1e-3)
-                    ),
+                    "relative_height": float(centre_z[n] / max(top_z[n], 1e-3)),
                     "model": obj.model,
                 }
             )
