@@ -280,6 +280,74 @@ def test_the_discount_is_a_training_option(data, tmp_path, capsys):
     assert "--gamma must be between 0 and 1" in capsys.readouterr().err
 
 
+def test_the_composed_value_is_the_fixed_point_of_a_grasp_that_may_fail():
+    """compose: Q = P L + (1 - P) gamma V with V the timestep's best Q, worked by hand; a
+    push's P is 1, an invalid row has no part in V, and timesteps compose apart."""
+    from primitives.learned.selector import compose
+
+    # a push (L 0.4), a grasp that lifts half the time (L 0.9), one that never lifts
+    lv, p, push = np.array([0.4, 0.9, 0.9]), np.array([0.2, 0.5, 0.0]), np.array([1, 0, 0])
+    q, v = compose(lv, p, push, 0.5)
+    # trying the grasp until it lifts: 0.45 / (1 - 0.5 x 0.5) = 0.6
+    assert v.tolist() == pytest.approx([0.6])
+    assert q.tolist() == pytest.approx([0.4, 0.6, 0.3])
+    chance = np.where(push, 1, p)  # Q = P L + (1 - P) gamma max Q: the fixed point
+    assert q == pytest.approx(chance * lv + (1 - chance) * 0.5 * q.max())
+    q2, v2 = compose(lv, p, push, 0.5, valid=np.array([True, False, True]))
+    assert v2.tolist() == pytest.approx([0.4]) and q2[2] == pytest.approx(0.2)
+    both, vs = compose(np.r_[lv, lv], np.r_[p, p], np.r_[push, push], 0.5,
+                       group=np.array([0, 0, 0, 1, 1, 1]),
+                       valid=np.array([1, 1, 1, 1, 0, 1], bool))  # fmt: skip
+    assert both.tolist() == pytest.approx([*q, *q2]) and vs.tolist() == pytest.approx([0.6, 0.4])
+
+
+def test_a_composed_value_trains_and_the_leaf_chooses_by_it(
+    data, convex_backend, planner, episode_state, tmp_path, capsys
+):
+    """train selector --value composed records its value and discount, and its scores are
+    the composed Q of its network's L and the planned quality; the leaf with a composed
+    model takes the candidate of the best composed Q. --value is the selector's only."""
+    from primitives.learned.checkpoint import load, save
+    from primitives.learned.selector import compose, load_selector
+
+    out = tmp_path / "c.pt"
+    argv = ["train", "selector", "--data", str(data), "--value", "composed", "--gamma", "0.6"]
+    assert main([*argv, "--epochs", "1", "--out", str(out)]) == 0
+    capsys.readouterr()
+    blob = load(out, "selector")
+    assert blob["config"]["value"] == "composed" and blob["config"]["gamma"] == 0.6
+
+    def composed(model, x, gamma):
+        with torch.inference_mode():
+            lv = torch.sigmoid(model.net(torch.from_numpy(x))).double().numpy()
+        col = FEATURES.index
+        return compose(lv, x[:, col("quality")], x[:, col("push")] > 0.5, gamma)[0]
+
+    model = load_selector(out)
+    tr = learn.Transitions(data)
+    d = tr.decision[0]
+    x = tr.features[tr.first[d] : tr.first[d] + tr.count[d]]
+    assert model.scores(x) == pytest.approx(composed(model, x, 0.6))
+
+    area = load(_area_model(tmp_path / "area.pt", 1.0), "selector")
+    config = {**area["config"], "value": "composed", "gamma": 0.7}
+    path = save(tmp_path / "area_c.pt", "selector", config, area["state_dict"], {})
+    obs, masks = _look(convex_backend)
+    BB.set("/observation", obs)
+    BB.set("/masks", masks)
+    BB.set("/target_id", None)
+    logged = []
+    leaf = get_leaf("choose_action")(model=str(path))
+    leaf.setup(backend=convex_backend, planner=planner, action_log=logged.append)
+    assert tick(leaf) == S.SUCCESS, leaf.feedback_message
+    (decision,) = logged
+    q = composed(load_selector(path), decision.features, 0.7)
+    assert decision.scores == pytest.approx(q) and decision.chosen == int(np.argmax(q))
+    argv = ["train", "gqcnn-pj", "--data", str(data), "--value", "composed", "--out", str(out)]
+    assert main(argv) == 2
+    assert "--value is for the selector" in capsys.readouterr().err
+
+
 def test_the_shipped_selector_plays_an_episode(tmp_path, capsys):
     """models/selector.pt ships (a training-split model): trees/beyond/learned.yaml runs a
     real episode in pybullet with it, without --set model=FILE."""

@@ -131,6 +131,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.model != "selector":
             raise UsageError(f"train {args.model}: --gamma is for the selector")
         extra["gamma"] = args.gamma
+    if args.value is not None:
+        if args.model != "selector":
+            raise UsageError(f"train {args.model}: --value is for the selector")
+        extra["value"] = args.value
     data = [Path(d) for d in args.data] if len(args.data) > 1 else Path(args.data[0])
     unpin_torch_for_training()  # before torch loads: training runs this CPU's fast kernels
     metrics = model_module(args.model).train(
@@ -323,6 +327,13 @@ def add_learning_commands(sub: argparse._SubParsersAction) -> None:
         metavar="G",
         help="selector: the discount per later action of its fitted Q-iteration (default "
         "0.9; lower trades success for fewer actions, docs/policies.md)",
+    )
+    t.add_argument(
+        "--value",
+        choices=("direct", "composed"),
+        help="selector: what the network learns, Q itself (the default) or the value of an "
+        "action that changes the heap and a grasp's chance to lift, composed into Q "
+        "(docs/policies.md)",
     )
     t.add_argument("--epochs", type=int_arg("--epochs", minimum=1), metavar="E")
     t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

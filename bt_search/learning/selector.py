@@ -42,6 +42,16 @@ changes no optimal choice), and v_t is a feature, so the network has what R_t ca
 Why not imitation: it can at best match the trees it copies. Episodes whose index is a
 multiple of ``VAL_EVERY`` are held out and scored at the end.
 
+With ``value="composed"`` (``--value composed``) the network learns L, the value of an
+action that changes the heap, fitted to the same targets on the executed pushes and the
+grasps that lifted only; a grasp's Q is then composed with its planned quality P
+(``primitives.learned.selector.compose``: Q = P L + (1 - P) gamma V), both in the targets'
+next maxima and in the leaf. A grasp that lifts nothing costs one discounted action as
+often as it fails, where the direct Q must learn that from the returns (and values a
+futile grasp only one discount below the best action). P is the planner's quality, not
+learned: with images it is calibrated in the loop, and a learned correction of it
+overfitted (held-out BCE 0.35 against the quality's own 0.31).
+
 **Evaluation** (``bt-search eval selector``): ``count`` fresh *test-split* heaps of
 :data:`EVAL_HEAP_SIZE` objects, each run with ``trees/beyond/learned.yaml`` (the checkpoint) and
 ``trees/largest_first_push.yaml`` on the same heap and seed: success and mean actions of
@@ -72,6 +82,7 @@ from bt_search.learning.data import (
 )
 from bt_search.leaves.selector import FEATURES, Decision
 from bt_search.run.state import FAILURE_MODES
+from primitives.learned.selector import compose
 from primitives.types import PRIMITIVES
 
 KIND = "selector"
@@ -503,6 +514,9 @@ class Transitions:
         self.last = a["dec_last"][exe]
         self.success = a["dec_success"][exe].astype(np.float64)
         self.reward = a["dec_reward"][exe]
+        self.lifted = a["dec_outcome"][exe] == OUTCOMES.index("lifted")
+        self.row_decision = cand_dec
+        self.push_rows = a["cand_primitive"] == PRIMITIVES.index("push")
         at = {(int(e), int(s)): j for j, (e, s) in enumerate(zip(key, self.step, strict=True))}
         self.next = np.array(
             [
@@ -588,6 +602,15 @@ def _predict(net, x, torch) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
+def _row_values(net, x_rows, tr: Transitions, gamma: float, value: str, torch) -> np.ndarray:
+    """Each candidate row's Q: the network's, or composed from its L and quality."""
+    q = _predict(net, x_rows, torch)
+    if value == "composed":
+        quality = x_rows[:, _COL["quality"]]
+        q, _ = compose(q, quality, tr.push_rows, gamma, tr.row_decision, ~tr.invalid)
+    return q
+
+
 def _bce(p: np.ndarray, y: np.ndarray) -> float:
     p = np.clip(p, 1e-6, 1 - 1e-6)
     return float(np.mean(-(y * np.log(p) + (1 - y) * np.log(1 - p)))) if len(p) else float("nan")
@@ -601,19 +624,23 @@ def train(
     device: str,
     seed: int,
     gamma: float = GAMMA,
+    value: str = "direct",
 ) -> dict:
     """Fit the selector on data set ``data`` (or several: rounds of policy iteration, read
     as one) by fitted Q-iteration (see the module doc) with the discount ``gamma`` per
-    later action; write its checkpoint to ``out``."""
+    later action, learning Q itself or (``value="composed"``) the value of an action that
+    changes the heap; write its checkpoint to ``out``."""
     import torch
 
     from primitives.learned.checkpoint import save
-    from primitives.learned.selector import make_network
+    from primitives.learned.selector import VALUES, make_network
 
     if kind != KIND:
         raise UsageError(f"selector data trains the selector, not {kind!r}")
     if not 0.0 < gamma <= 1.0:  # before the data are read
         raise UsageError(f"--gamma must be in (0, 1], got {gamma:g}")
+    if value not in VALUES:
+        raise UsageError(f"--value must be one of {', '.join(VALUES)}, got {value!r}")
     t0 = time.perf_counter()
     torch_setup(seed, device, threads=1)
     if device != "cpu":
@@ -637,13 +664,19 @@ def train(
     gen.manual_seed(int(seed))
     epochs = int(epochs or DEFAULT_EPOCHS)
     y_mc = tr.monte_carlo(gamma)
-    history = [round(_fit(net, x, y_mc, train_idx, epochs, gen, torch), 5)]
+    fit_idx = train_idx
+    if value == "composed":  # L is the value of a push or of a grasp that lifted
+        changed = tr.push_rows[tr.chosen_row] | tr.lifted
+        fit_idx = train_idx[changed[train_idx]]
+        if len(fit_idx) == 0:
+            raise UsageError(f"{data}: no push and no grasp that lifted to learn a value from")
+    history = [round(_fit(net, x, y_mc, fit_idx, epochs, gen, torch), 5)]
     y = y_mc
     for it in range(ITERATIONS):
-        y = tr.targets(_predict(net, x_rows, torch), gamma)
-        history.append(round(_fit(net, x, y, train_idx, epochs, gen, torch), 5))
+        y = tr.targets(_row_values(net, x_rows, tr, gamma, value, torch), gamma)
+        history.append(round(_fit(net, x, y, fit_idx, epochs, gen, torch), 5))
         _log(f"selector: iteration {it + 1}/{ITERATIONS} loss {history[-1]:.4f}")
-    q_rows = _predict(net, x_rows, torch)
+    q_rows = _row_values(net, x_rows, tr, gamma, value, torch)
     y = tr.targets(q_rows, gamma)
     v_idx = np.flatnonzero(val) if val.any() else train_idx
     greedy = []
@@ -666,6 +699,8 @@ def train(
         "train_seconds": round(time.perf_counter() - t0, 1),
     }
     config = {"n_features": len(FEATURES), "hidden": list(HIDDEN), "features": list(FEATURES)}
+    if value == "composed":  # (a direct model's config stays as it was)
+        config.update(value=value, gamma=float(gamma))
     meta = {
         "command": " ".join(["bt-search", *sys.argv[1:]]) if sys.argv else "",
         "data": {
@@ -676,6 +711,7 @@ def train(
         "epochs": epochs,
         "iterations": ITERATIONS,
         "gamma": float(gamma),
+        "value": value,
         "lambda": LAMBDA,
         "device": "cpu",
         "seed": int(seed),
