@@ -292,3 +292,45 @@ def test_run_width_is_the_segment_width_along_the_jaw_axis():
     w = run_width(img, MaskGeometry(mask), c)
     np.testing.assert_allclose(w, [40 * 0.6 / 500, 20 * 0.6 / 500], atol=0.6 / 500)
     assert run_width(img, MaskGeometry(mask), c.take(np.array([], int))).shape == (0,)
+
+
+def _wall_view(x_wall: float = 0.1, height: float = 0.2, cam_z: float = 0.7):
+    """A 2.5D view straight down from (0, 0, cam_z) of a floor (z = 0) and a block filling
+    x >= x_wall up to ``height``: each pixel's depth by casting its ray (top, side, floor)."""
+    H = W = 200
+    K = np.array([[500.0, 0, 100], [0, 500.0, 100], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # camera z looks down the world's -z
+    T[2, 3] = cam_z
+    u = np.arange(W, dtype=float)[None, :].repeat(H, 0)
+    a = (u - K[0, 2]) / K[0, 0]  # world x per unit depth
+    depth = np.full((H, W), cam_z)
+    top = cam_z - height
+    depth[a * top >= x_wall] = top
+    with np.errstate(divide="ignore"):
+        t_side = np.where(a > 0, x_wall / a, np.inf)
+    side = (a * top < x_wall) & (t_side >= top) & (t_side <= cam_z)
+    depth[side] = t_side[side]
+    return gq.DepthImage(depth.astype(np.float32), K, T, 0.0), x_wall
+
+
+def test_the_suction_tools_far_end_must_clear_a_wall_when_it_may_lean():
+    """tool_axis_clear: a vertical tool beside a wall taller than the tool clears it by
+    its own radius and margin, but not once its rings widen by the execution tilt it may
+    lean by (3 degrees: 7.9 mm at the tool's 15 cm end); farther off it clears either way,
+    and a tilt margin of 0 changes nothing."""
+    from primitives.types import SuctionSpec
+
+    img, x_wall = _wall_view()
+    spec = SuctionSpec()
+    r = spec.tool_radius + 0.002  # the check's margin
+    down = np.array([[0.0, 0.0, -1.0]])
+    near = np.array([[x_wall - r - 0.003, 0.0, 0.0]])
+    far = np.array([[x_wall - r - 0.012, 0.0, 0.0]])
+    inside = np.array([[x_wall - r + 0.004, 0.0, 0.0]])
+    lean = np.radians(3.0)
+    assert gq.tool_axis_clear(img, near, down, spec).tolist() == [True]
+    assert gq.tool_axis_clear(img, near, down, spec, tilt_margin=lean).tolist() == [False]
+    assert gq.tool_axis_clear(img, far, down, spec, tilt_margin=lean).tolist() == [True]
+    assert gq.tool_axis_clear(img, inside, down, spec).tolist() == [False]
+    assert gq.tool_axis_clear(img, inside, down, spec, tilt_margin=0.0).tolist() == [False]

@@ -70,11 +70,14 @@ def tool_axis_clear(
     start: float = 0.02,
     margin: float = 0.002,
     tolerance: float = 0.003,
+    tilt_margin: float = 0.0,
 ) -> np.ndarray:
     """Whether the whole suction tool, beyond the crop, stays in front of the observed
     surface: points on rings of its cylinder (``start`` to ``tool_length`` behind the
     contact) are projected into the image and must not lie behind the depth seen there
-    (a 2.5D test: the bin's walls, a tall neighbour). (N,) bool."""
+    (a 2.5D test: the bin's walls, a tall neighbour). A ring ``s`` behind the contact is
+    widened by ``s * tan(tilt_margin)``: where the tool tilts by up to ``tilt_margin``
+    (radians) as the robot executes it, its far end still clears. (N,) bool."""
     n = len(points)
     if n == 0:
         return np.zeros(0, dtype=bool)
@@ -85,10 +88,11 @@ def tool_axis_clear(
     t2 = np.cross(axis, t1)
     s = np.linspace(start, spec.tool_length, 8)
     ang = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
-    r = spec.tool_radius + margin
-    ring = r * (np.cos(ang)[None, :, None] * t1[:, None] + np.sin(ang)[None, :, None] * t2[:, None])
-    ring = np.concatenate([np.zeros((n, 1, 3)), ring], axis=1)  # the axis itself too
-    pts = points[:, None, None] + s[None, :, None, None] * axis[:, None, None] + ring[:, None]
+    r = spec.tool_radius + margin + s * np.tan(tilt_margin)  # one radius a ring
+    unit = np.cos(ang)[None, :, None] * t1[:, None] + np.sin(ang)[None, :, None] * t2[:, None]
+    ring = r[None, :, None, None] * unit[:, None]  # (n, rings, points, 3)
+    ring = np.concatenate([np.zeros((n, len(s), 1, 3)), ring], axis=2)  # the axis itself too
+    pts = points[:, None, None] + s[None, :, None, None] * axis[:, None, None] + ring
     T = np.asarray(img.T, dtype=float)
     pc = (pts.reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]  # camera frame
     z = pc[:, 2]

@@ -47,6 +47,15 @@ from primitives.learned.gqcnn.sampler import (
 )
 from primitives.types import ParallelJawGrasp, SuctionGrasp, SuctionSpec, vec3
 
+TOOL_TILT_MARGIN = 0.0
+"""How far (radians) the suction tool may lean off its planned approach as the robot
+executes it, which its far end must still clear (:func:`tool_axis_clear`'s
+``tilt_margin``). 0: the tool's cylinder is checked as planned. 3 degrees (about two
+standard deviations of the simulated robot's tilt towards a wall) was tried: the tool hit
+the bin in 4 suction attempts instead of 10 on the 150 training heaps and 4 instead of 6
+on the 200 test heaps (Largest-First + Pushing), with no measurable gain in lifts,
+success or actions (results/image_pipeline/README.md), so the check stays as it was."""
+
 
 @dataclass(frozen=True)
 class CEMSettings:
@@ -266,7 +275,9 @@ class GQCNNPolicy:
     def _score_suction(self, img, geom, c: SuctionCandidates, ex, exr) -> np.ndarray:
         crops, scal = suction_inputs(img, c)
         ok = suction_clear(crops, scal[:, 0] * MAX_TILT, self.suction_spec)
-        ok[ok] = tool_axis_clear(img, c.points[ok], c.approach[ok], self.suction_spec)
+        ok[ok] = tool_axis_clear(
+            img, c.points[ok], c.approach[ok], self.suction_spec, tilt_margin=TOOL_TILT_MARGIN
+        )
         return self._scored(img, c, geom.mask, crops, scal, ok, c.points, ex, exr)
 
     def _plan_suction(self, img, geom, object_id, rng, ex, exr):
