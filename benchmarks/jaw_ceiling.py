@@ -20,7 +20,9 @@ object lifted out, as in an image-mode episode). Prints:
   gripper hitting the grasped object itself or another, something between the jaws);
 - lift and failure rates by the jaw's free margin on each side of the segment (the
   opening minus the segment's width along the jaw axis, halved), by the jaw centre's
-  height relative to the segment's top, and by the depth below the top.
+  height relative to the segment's top, by the depth below the top, and by how much of
+  the segment's object is visible (its visible fraction, from the simulator: a
+  diagnostic may read it; runs saved before it have no such column).
 
 Measured 2026-12-24 (AMD EPYC, 2 cores, the shipped round-2 networks, ``--seed 8`` and
 ``--seed 9`` at 50 heaps; ``--json`` output in
@@ -99,6 +101,7 @@ def samples(count: int, seed: int, others: int) -> list[dict]:
                     "margin": float((cand.opening[k] - widths[n]) / 2),
                     "below_top": float(cand.depth[k] - cand.top[k]),
                     "relative_height": float(centre_z[n] / max(top_z[n], 1e-3)),
+                    "visible": round(float(obj.visible_fraction), 4),
                     "model": obj.model,
                 }
             )
@@ -113,7 +116,7 @@ def _auc(pos: list[float], neg: list[float]) -> float:
 def _bins(rows: list[dict], key: str, edges: list[float]) -> list[dict]:
     out = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        s = [r for r in rows if lo <= r[key] < hi]
+        s = [r for r in rows if key in r and lo <= r[key] < hi]  # (older runs lack some)
         if s:
             c = Counter(r["cause"] for r in s)
             out.append(
@@ -160,6 +163,7 @@ def report(rows: list[dict]) -> dict:
             sel, "relative_height", [0, 0.4, 0.6, 0.8, 0.9, 1.01]
         )
         out[f"by_below_top_{name}"] = _bins(sel, "below_top", [0, 0.008, 0.012, 0.016, 0.02, 0.031])
+        out[f"by_visible_{name}"] = _bins(sel, "visible", [0, 0.5, 0.7, 0.85, 0.95, 1.01])
     return out
 
 
@@ -175,7 +179,9 @@ def show(out: dict) -> None:
         f"({out['segments_with_both_outcomes']} segments)"
     )
     print(f"chosen, why: {out['chosen_causes']}")
-    for key in ("by_margin", "by_relative_height", "by_below_top"):
+    for key in ("by_margin", "by_relative_height", "by_below_top", "by_visible"):
+        if not out.get(f"{key}_all"):  # a column the saved runs do not have
+            continue
         print(f"\n{key.replace('_', ' ')}: all candidates; the chosen ones")
         chosen = {c["from"]: c for c in out[f"{key}_chosen"]}
         for r in out[f"{key}_all"]:
