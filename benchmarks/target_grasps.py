@@ -154,12 +154,13 @@ def main(argv: list[str]) -> int:
     rows = samples(args.tree, args.heaps, args.count, args.perception)
     report(rows)
     if args.json:
-        text = json.dumps({"args": vars(args), "rows": rows})
-        if args.json.endswith(".gz"):
-            with gzip.open(args.json, "wt") as fh:
-                fh.write(text)
+        text = json.dumps({"args": vars(args), "rows": rows}) + "\n"
+        p = Path(args.json)
+        if p.suffix == ".gz":  # as jaw_ceiling writes its rows: the same bytes every run
+            with gzip.GzipFile(p, "wb", mtime=0) as f:
+                f.write(text.encode())
         else:
-            Path(args.json).write_text(text)
+            p.write_text(text)
     return 0
 
 
