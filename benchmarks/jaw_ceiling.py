@@ -34,8 +34,6 @@ Not a test: about 3 minutes a seed.
 from __future__ import annotations
 
 import argparse
-import gzip
-import json
 import sys
 from collections import Counter
 from pathlib import Path
@@ -48,6 +46,7 @@ import primitives  # noqa: E402,F401  first: pins the CPU kernels before numpy l
 
 import numpy as np  # noqa: E402
 
+from benchmarks.rows import read_json, write_json  # noqa: E402
 from bt_search.learning.grasps import first_look_plans  # noqa: E402
 from primitives.learned.checkpoint import default_path  # noqa: E402
 from primitives.learned.gqcnn import load_gqcnn  # noqa: E402
@@ -212,21 +211,14 @@ def main(argv: list[str]) -> int:
         rows = []
         for n, name in enumerate(args.show):
             p = Path(name)
-            text = gzip.decompress(p.read_bytes()).decode() if p.suffix == ".gz" else p.read_text()
-            rows += [{"seed": n, **r} for r in json.loads(text)["rows"]]
+            rows += [{"seed": n, **r} for r in read_json(p)["rows"]]
         show(report(rows))
         return 0
     rows = samples(args.count, args.seed, args.others)
     out = report(rows)
     show(out)
     if args.json:
-        text = json.dumps({"rows": rows, "report": out}, indent=1) + "\n"
-        p = Path(args.json)
-        if p.suffix == ".gz":
-            with gzip.GzipFile(p, "wb", mtime=0) as f:
-                f.write(text.encode())
-        else:
-            p.write_text(text)
+        write_json(args.json, {"rows": rows, "report": out}, indent=1)
     return 0
 
 

@@ -20,8 +20,6 @@ Not a test: about a second an image episode.
 from __future__ import annotations
 
 import argparse
-import gzip
-import json
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -34,6 +32,7 @@ import primitives  # noqa: E402,F401  first: pins the CPU kernels before numpy l
 
 import numpy as np  # noqa: E402
 
+from benchmarks.rows import write_json  # noqa: E402
 from bt_search.cli.common import make_backend  # noqa: E402
 from bt_search.language.loader import load_tree  # noqa: E402
 from bt_search.run.episode import run_episode  # noqa: E402
@@ -154,13 +153,7 @@ def main(argv: list[str]) -> int:
     rows = samples(args.tree, args.heaps, args.count, args.perception)
     report(rows)
     if args.json:
-        text = json.dumps({"args": vars(args), "rows": rows}) + "\n"
-        p = Path(args.json)
-        if p.suffix == ".gz":  # as jaw_ceiling writes its rows: the same bytes every run
-            with gzip.GzipFile(p, "wb", mtime=0) as f:
-                f.write(text.encode())
-        else:
-            p.write_text(text)
+        write_json(args.json, {"args": vars(args), "rows": rows})
     return 0
 
 
