@@ -334,3 +334,61 @@ def test_the_suction_tools_far_end_must_clear_a_wall_when_it_may_lean():
     assert gq.tool_axis_clear(img, far, down, spec, tilt_margin=lean).tolist() == [True]
     assert gq.tool_axis_clear(img, inside, down, spec).tolist() == [False]
     assert gq.tool_axis_clear(img, inside, down, spec, tilt_margin=0.0).tolist() == [False]
+
+
+def _block_view(blocks, cam_z: float = 0.7):
+    """A view straight down from (0, 0, cam_z) of the floor (z = 0) with boxes on it:
+    ``blocks`` of (x0, x1, y0, y1, height) in metres (each pixel's depth at its centre's
+    ray, box sides ignored)."""
+    H = W = 160
+    K = np.array([[500.0, 0, 80], [0, 500.0, 80], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = cam_z
+    depth = np.full((H, W), cam_z)
+    uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    for x0, x1, y0, y1, h in blocks:
+        top = cam_z - h
+        x = (uu - K[0, 2]) / K[0, 0] * top
+        y = -(vv - K[1, 2]) / K[1, 1] * top
+        on = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        depth[on] = np.minimum(depth[on], top)
+    return gq.DepthImage(depth.astype(np.float32), K, T, 0.0)
+
+
+def test_the_jaws_depth_check_lets_fingertips_stop_on_the_floor():
+    """jaw_clear with the floor (floor_crops_at): a jaw centred 6.5 mm above the floor
+    across a 2 cm block, its fingertips 10 mm below the centre, rides up on the floor and
+    is clear; without the floor the floor itself counts as a hit. A 5 mm thing under a
+    finger still collides, and a centre so low that the gripper would ride up more than
+    MAX_FLOOR_RAISE is refused."""
+    from primitives.grasp_parallel_jaw import ParallelJawSpec
+    from primitives.learned.gqcnn.collision import MAX_FLOOR_RAISE
+    from primitives.learned.gqcnn.depth import CROP_METRES, floor_crops_at
+    from primitives.learned.gqcnn.sampler import JawCandidates
+
+    cam_z, spec = 0.7, ParallelJawSpec()
+    block = (-0.01, 0.01, -0.015, 0.015, 0.02)
+    chip = (0.019, 0.03, -0.005, 0.005, 0.005)  # under the +x finger of a 4 cm opening
+
+    def check(img, centre_z):
+        one = np.ones(1)
+        c = JawCandidates(
+            80 * one,
+            80 * one,
+            0 * one,
+            (cam_z - centre_z) * one,
+            (cam_z - 0.02) * one,
+            0.04 * one,
+        )
+        crops, _ = gq.jaw_inputs(img, c)
+        floor = floor_crops_at(img, c.u, c.v, c.theta, c.depth, CROP_METRES["gqcnn-pj"])
+        return bool(gq.jaw_clear(crops, c, spec)[0]), bool(
+            gq.jaw_clear(crops, c, spec, floor=floor)[0]
+        )
+
+    assert check(_block_view([block]), 0.0065) == (False, True)
+    assert check(_block_view([block]), 0.015) == (True, True)  # tips above the floor
+    assert check(_block_view([block, chip]), 0.0065) == (False, False)
+    too_low = spec.tip_depth - MAX_FLOOR_RAISE - 0.001
+    assert check(_block_view([block]), too_low) == (False, False)

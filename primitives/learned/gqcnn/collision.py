@@ -23,10 +23,30 @@ from primitives.learned.gqcnn.depth import (
 from primitives.learned.gqcnn.sampler import JawCandidates
 from primitives.types import SuctionSpec
 
+MAX_FLOOR_RAISE = 0.008
+"""How far (m) the jaws may ride up on the bin floor when their fingertips reach it (the
+mesh planner's ``plan_parallel_jaw`` allows as much; the simulator's jaws stop on the
+floor and keep the planned grasp line)."""
 
-def jaw_clear(crops: np.ndarray, c: JawCandidates, spec: ParallelJawSpec, margin=0.002):
+
+def jaw_clear(
+    crops: np.ndarray,
+    c: JawCandidates,
+    spec: ParallelJawSpec,
+    margin=0.002,
+    floor: np.ndarray | None = None,
+    floor_margin: float = 0.003,
+):
     """Whether each jaw candidate's fingers reach their tips and its palm clears the gap,
-    read from its crop (N,) bool (the crop is relative to the jaw centre's depth)."""
+    read from its crop (N,) bool (the crop is relative to the jaw centre's depth).
+
+    ``floor`` (the crops' shape, :func:`~primitives.learned.gqcnn.depth.floor_crops_at`):
+    where the bin's floor lies on each crop. With it, fingertips that would reach below
+    the floor stop on it instead (the gripper rides up by at most ``MAX_FLOOR_RAISE``),
+    and the floor under them is no obstacle: a finger then collides only with surfaces
+    more than ``floor_margin`` above the floor (the depth's noise). Without it the floor
+    counts as any surface does, and a jaw centred lower than the tips' depth (minus
+    ``margin``) above the floor is refused."""
     if len(c) == 0:
         return np.zeros(0, dtype=bool)
     gx, gy = crop_metres_grid(CROP_METRES["gqcnn-pj"])
@@ -35,12 +55,20 @@ def jaw_clear(crops: np.ndarray, c: JawCandidates, spec: ParallelJawSpec, margin
     in_y = np.abs(gy)[None] <= spec.finger_width / 2
     dx = np.abs(gx)[None] - half - spec.finger_thickness / 2
     finger = (np.abs(dx) <= spec.finger_thickness / 2 + margin) & in_y
-    tip = spec.tip_depth - margin  # surfaces must lie below the tips
-    finger_hit = (finger & (depth_m < tip)).any(axis=(1, 2))
+    tip = np.full(len(c), spec.tip_depth)  # the fingertips' depth below the centre
+    limit = tip - margin  # surfaces must lie below this under the fingers
+    raised_ok = np.ones(len(c), dtype=bool)
+    if floor is not None:
+        floor_m = np.where(finger, floor * DEPTH_SCALE, np.inf).min(axis=(1, 2))
+        raised = floor_m < tip
+        tip = np.where(raised, floor_m, tip)  # the tips rest on the floor
+        limit = np.where(raised, floor_m - floor_margin, limit)
+        raised_ok = spec.tip_depth - tip <= MAX_FLOOR_RAISE
+    finger_hit = (finger & (depth_m < limit[:, None, None])).any(axis=(1, 2))
     gap = (np.abs(gx)[None] < half) & in_y
-    palm = spec.tip_depth - spec.finger_length + margin
-    palm_hit = (gap & (depth_m < palm)).any(axis=(1, 2))
-    return ~(finger_hit | palm_hit)
+    palm = tip - spec.finger_length + margin
+    palm_hit = (gap & (depth_m < palm[:, None, None])).any(axis=(1, 2))
+    return ~(finger_hit | palm_hit) & raised_ok
 
 
 def suction_clear(

@@ -109,6 +109,28 @@ class DepthImage:
         return (z_min - self.T[2, 3]) / rz
 
 
+def _crop_pixels(
+    img: DepthImage,
+    u: np.ndarray,
+    v: np.ndarray,
+    theta: np.ndarray,
+    ref_depth: np.ndarray,
+    crop_metres: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The image pixels (two (N,CROP,CROP) float32 arrays: u, v) of aligned squares, each
+    spanning ``crop_metres`` at camera depth ``ref_depth``, centred on pixel (u, v), its x
+    axis along image angle ``theta``."""
+    n = len(u)
+    scale = img.fx / np.maximum(ref_depth, 0.1) * crop_metres / CROP  # px per crop pixel
+    g = np.arange(CROP, dtype=np.float32) - np.float32((CROP - 1) / 2.0)
+    c = (np.cos(theta) * scale).astype(np.float32)[:, None, None]
+    s = (np.sin(theta) * scale).astype(np.float32)[:, None, None]
+    gx, gy = g[None, None, :], g[None, :, None]  # columns, rows
+    mx = u.astype(np.float32)[:, None, None] + (gx * c - gy * s)
+    my = v.astype(np.float32)[:, None, None] + (gx * s + gy * c)
+    return mx.reshape(n, CROP, CROP), my.reshape(n, CROP, CROP)
+
+
 def _cut(
     image: np.ndarray,
     img: DepthImage,
@@ -119,20 +141,14 @@ def _cut(
     crop_metres: float,
     border: int,
 ) -> np.ndarray:
-    """``image`` (H,W float32, in ``img``'s pixels) sampled bilinearly on aligned squares
-    (N,CROP,CROP) float32: each spans ``crop_metres`` at camera depth ``ref_depth``,
-    centred on pixel (u, v), its x axis along image angle ``theta``; outside the image as
+    """``image`` (H,W float32, in ``img``'s pixels) sampled bilinearly on the aligned
+    squares of :func:`_crop_pixels` (N,CROP,CROP) float32; outside the image as
     ``border`` (an OpenCV border mode; constant: 0) says."""
     n = len(u)
     if n == 0:
         return np.zeros((0, CROP, CROP), np.float32)
-    scale = img.fx / np.maximum(ref_depth, 0.1) * crop_metres / CROP  # px per crop pixel
-    g = np.arange(CROP, dtype=np.float32) - np.float32((CROP - 1) / 2.0)
-    c = (np.cos(theta) * scale).astype(np.float32)[:, None, None]
-    s = (np.sin(theta) * scale).astype(np.float32)[:, None, None]
-    gx, gy = g[None, None, :], g[None, :, None]  # columns, rows
-    mx = (u.astype(np.float32)[:, None, None] + (gx * c - gy * s)).reshape(n * CROP, CROP)
-    my = (v.astype(np.float32)[:, None, None] + (gx * s + gy * c)).reshape(n * CROP, CROP)
+    mx, my = _crop_pixels(img, u, v, theta, ref_depth, crop_metres)
+    mx, my = mx.reshape(n * CROP, CROP), my.reshape(n * CROP, CROP)
     out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=border, borderValue=0.0)
     return out.reshape(n, CROP, CROP)
 
@@ -152,6 +168,26 @@ def crops_at(
     d -= ref_depth.astype(np.float32)[:, None, None]
     d *= np.float32(1.0 / DEPTH_SCALE)
     return np.clip(d, -3.0, 3.0, out=d)
+
+
+def floor_crops_at(
+    img: DepthImage,
+    u: np.ndarray,
+    v: np.ndarray,
+    theta: np.ndarray,
+    ref_depth: np.ndarray,
+    crop_metres: float,
+) -> np.ndarray:
+    """Where the bin's floor lies on the squares of :func:`crops_at`: at each crop pixel
+    the camera depth of the floor plane (``img.floor_z``) along that pixel's ray, in the
+    crops' units (relative to ``ref_depth``, over DEPTH_SCALE, clipped alike). What the
+    jaws' check needs to tell the floor, where the fingertips may stop, from an object."""
+    if len(u) == 0:
+        return np.zeros((0, CROP, CROP), np.float32)
+    mx, my = _crop_pixels(img, u, v, theta, ref_depth, crop_metres)
+    floor = img.max_depth_for_z(mx.ravel(), my.ravel(), img.floor_z).reshape(mx.shape)
+    d = (floor - np.asarray(ref_depth, dtype=float)[:, None, None]) / DEPTH_SCALE
+    return np.clip(d, -3.0, 3.0).astype(np.float32)
 
 
 def mask_crops_at(

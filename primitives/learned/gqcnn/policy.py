@@ -23,7 +23,7 @@ from primitives.grasp_parallel_jaw import ParallelJawSpec
 from primitives.learned.checkpoint import CEM_ENV
 from primitives.learned.gqcnn.calibration import calibrated
 from primitives.learned.gqcnn.collision import jaw_clear, suction_clear, tool_axis_clear
-from primitives.learned.gqcnn.depth import DepthImage
+from primitives.learned.gqcnn.depth import CROP_METRES, DepthImage, floor_crops_at
 from primitives.learned.gqcnn.network import (
     KINDS,
     channels_of,
@@ -55,6 +55,18 @@ standard deviations of the simulated robot's tilt towards a wall) was tried: the
 the bin in 4 suction attempts instead of 10 on the 150 training heaps and 4 instead of 6
 on the 200 test heaps (Largest-First + Pushing), with no measurable gain in lifts,
 success or actions (results/image_pipeline/README.md), so the check stays as it was."""
+
+JAW_FLOOR_STOP = False
+"""Whether the jaws' depth check knows the bin floor (:func:`jaw_clear`'s ``floor``):
+fingertips that would reach below it stop on it, as the simulated robot's guarded descent
+and the mesh planner have them do. Without it (as shipped) a jaw centred less than the
+tips' depth minus the check's margin (8 mm) above the floor is refused, its fingertips
+'hitting' the floor, though the sampler proposes centres down to 6.5 mm and such grasps
+can lift. Tried (results/image_pipeline/README.md, "The floor under the fingertips"): on
+200 test heaps Largest-First + Pushing met two of issue 21's targets with it (suction
+89.4%, actions 1.03x ground truth's), but on 200 fresh heaps not, every tree's jaws lifted
+4-6 points less often, and over the 400 heaps singulate_first lost 3.75 points: the grasps
+it lets in are tried more often than they hold. So the check stays as it was."""
 
 
 @dataclass(frozen=True)
@@ -230,7 +242,10 @@ class GQCNNPolicy:
     # -- parallel jaw ---------------------------------------------------------------
     def _score_jaw(self, img, geom, c: JawCandidates, ex, exr) -> np.ndarray:
         crops, scal = jaw_inputs(img, c)
-        ok = jaw_clear(crops, c, self.pj_spec)
+        floor = None
+        if JAW_FLOOR_STOP:
+            floor = floor_crops_at(img, c.u, c.v, c.theta, c.depth, CROP_METRES["gqcnn-pj"])
+        ok = jaw_clear(crops, c, self.pj_spec, floor=floor)
         points = img.point(c.u, c.v, c.depth)
         return self._scored(img, c, geom.mask, crops, scal, ok, points, ex, exr)
 
