@@ -66,7 +66,9 @@ can lift. Tried (results/image_pipeline/README.md, "The floor under the fingerti
 200 test heaps Largest-First + Pushing met two of issue 21's targets with it (suction
 89.4%, actions 1.03x ground truth's), but on 200 fresh heaps not, every tree's jaws lifted
 4-6 points less often, and over the 400 heaps singulate_first lost 3.75 points: the grasps
-it lets in are tried more often than they hold. So the check stays as it was."""
+it lets in are tried more often than they hold. Recalibrated on its own training episodes
+it lost the same on the test heaps (singulate_first -5.5 points). So the check stays as it
+was."""
 
 
 @dataclass(frozen=True)
