@@ -22,7 +22,9 @@ object lifted out, as in an image-mode episode). Prints:
   opening minus the segment's width along the jaw axis, halved), by the jaw centre's
   height relative to the segment's top, by the depth below the top, and by how much of
   the segment's object is visible (its visible fraction, from the simulator: a
-  diagnostic may read it; runs saved before it have no such column).
+  diagnostic may read it; runs saved before it have no such column);
+- the within-segment ROC AUC of the same candidates scored on their symmetric crops
+  (``network.symmetric_probabilities``; runs saved before it have no such column).
 
 Measured 2026-12-24 (AMD EPYC, 2 cores, the shipped round-2 networks, ``--seed 8`` and
 ``--seed 9`` at 50 heaps; ``--json`` output in
@@ -50,6 +52,13 @@ from benchmarks.rows import read_json, write_json  # noqa: E402
 from bt_search.learning.grasps import first_look_plans  # noqa: E402
 from primitives.learned.checkpoint import default_path  # noqa: E402
 from primitives.learned.gqcnn import load_gqcnn  # noqa: E402
+from primitives.learned.gqcnn.calibration import calibrated  # noqa: E402
+from primitives.learned.gqcnn.network import (  # noqa: E402
+    jaw_inputs,
+    mask_inputs,
+    stacked,
+    symmetric_probabilities,
+)
 from primitives.learned.gqcnn.sampler import MaskGeometry, run_width  # noqa: E402
 
 CAUSES = ("lifted", "cannot hold", "hits the grasped object", "hits another", "other")
@@ -79,6 +88,12 @@ def samples(count: int, seed: int, others: int) -> list[dict]:
         picks = [best, *(int(k) for k in rng.choice(pool, min(others, len(pool)), False))]
         c = cand.take(np.array(picks))
         widths = run_width(img, MaskGeometry(mask), c)
+        crops, scal = jaw_inputs(img, c)  # the same candidates scored on their symmetric crops
+        if policy.channels == 2:
+            crops = stacked(crops, mask_inputs(img, c, mask))
+        q_sym = calibrated(
+            symmetric_probabilities(policy.net, "gqcnn-pj", crops, scal), policy.calibration
+        )
         # heights above the floor of the jaw centre and of the segment's top under it
         centre_z = img.point(c.u, c.v, c.depth)[:, 2] - img.floor_z
         top_z = img.point(c.u, c.v, c.top)[:, 2] - img.floor_z
@@ -94,6 +109,7 @@ def samples(count: int, seed: int, others: int) -> list[dict]:
                     "mask": int(mid),
                     "chosen": n == 0,
                     "quality": float(q[k]),
+                    "quality_symmetric": float(q_sym[n]),
                     "lifted": r is not None and r.lifted is not None,
                     "cause": cause(msg, int(obj.id)),
                     "message": msg,
@@ -135,12 +151,16 @@ def report(rows: list[dict]) -> dict:
     for r in rows:
         segs.setdefault((r.get("seed"), r["heap"], r["mask"]), []).append(r)
     chosen = [s[0] for s in segs.values()]
-    aucs = []
+    aucs, aucs_sym = [], []
     for s in segs.values():
         pos = [r["quality"] for r in s if r["lifted"]]
         neg = [r["quality"] for r in s if not r["lifted"]]
         if pos and neg:
             aucs.append(_auc(pos, neg))
+            if all("quality_symmetric" in r for r in s):  # (older runs lack it)
+                pos = [r["quality_symmetric"] for r in s if r["lifted"]]
+                neg = [r["quality_symmetric"] for r in s if not r["lifted"]]
+                aucs_sym.append(_auc(pos, neg))
     rest = [r for s in segs.values() for r in s[1:]]
     out = {
         "segments": len(segs),
@@ -151,6 +171,7 @@ def report(rows: list[dict]) -> dict:
         "ceiling": round(float(np.mean([any(r["lifted"] for r in s) for s in segs.values()])), 3),
         "within_segment_auc": round(float(np.mean(aucs)), 3) if aucs else None,
         "segments_with_both_outcomes": len(aucs),
+        "within_segment_auc_symmetric": round(float(np.mean(aucs_sym)), 3) if aucs_sym else None,
         "chosen_causes": dict(Counter(r["cause"] for r in chosen)),
         "all_causes": dict(Counter(r["cause"] for r in rows)),
     }
@@ -177,6 +198,11 @@ def show(out: dict) -> None:
         f"within-segment ROC AUC of the score: {out['within_segment_auc']:.3f} "
         f"({out['segments_with_both_outcomes']} segments)"
     )
+    if out.get("within_segment_auc_symmetric") is not None:
+        print(
+            "the same, scored on the symmetric crops (policy.SYMMETRIC_SCORING): "
+            f"{out['within_segment_auc_symmetric']:.3f}"
+        )
     print(f"chosen, why: {out['chosen_causes']}")
     for key in ("by_margin", "by_relative_height", "by_below_top", "by_visible"):
         if not out.get(f"{key}_all"):  # a column the saved runs do not have

@@ -392,3 +392,32 @@ def test_the_jaws_depth_check_lets_fingertips_stop_on_the_floor():
     assert check(_block_view([block, chip]), 0.0065) == (False, False)
     too_low = spec.tip_depth - MAX_FLOOR_RAISE - 0.001
     assert check(_block_view([block]), too_low) == (False, False)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_symmetric_score_is_the_same_for_every_equivalent_crop(kind):
+    """symmetric_probabilities: a candidate's crop flipped as SYMMETRIES allows scores the
+    same as the crop itself (to float rounding), where the network alone does not; the
+    score is the mean over those views; a flip the kind does not allow (a suction crop
+    reversed along its tilt) changes it."""
+    from primitives.learned.gqcnn.network import probabilities, symmetric_probabilities
+
+    torch.manual_seed(0)
+    net = gq.make_network(kind).eval()
+    rng = np.random.default_rng(1)
+    crops = rng.normal(0, 1, (6, gq.CROP, gq.CROP)).astype(np.float32)
+    scal = rng.uniform(0, 1, (6, gq.N_SCALARS[kind])).astype(np.float32)
+    sym = symmetric_probabilities(net, kind, crops, scal)
+    rows = crops[:, ::-1, :]
+    np.testing.assert_allclose(symmetric_probabilities(net, kind, rows, scal), sym, atol=1e-6)
+    assert np.abs(probabilities(net, rows, scal) - probabilities(net, crops, scal)).max() > 1e-3
+    views = [crops, rows]
+    if kind == "gqcnn-pj":
+        views += [crops[:, :, ::-1], crops[:, ::-1, ::-1]]
+        cols = symmetric_probabilities(net, kind, crops[:, :, ::-1], scal)
+        np.testing.assert_allclose(cols, sym, atol=1e-6)
+    else:
+        cols = symmetric_probabilities(net, kind, crops[:, :, ::-1], scal)
+        assert np.abs(cols - sym).max() > 1e-3
+    mean = np.mean([probabilities(net, v, scal) for v in views], axis=0)
+    np.testing.assert_allclose(sym, mean, atol=1e-6)

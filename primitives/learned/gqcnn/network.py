@@ -106,6 +106,26 @@ def probabilities(net, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
     return p.numpy().astype(float)
 
 
+SYMMETRIES = {"gqcnn-pj": ("rows", "columns"), "gqcnn-suction": ("rows",)}
+"""The flips of a candidate's crop that leave its grasp the same, by kind (training
+augments with them): a jaw's crop mirrored across its axis (rows) or end for end
+(columns: the fingers swap); a suction crop only across the approach's plane (rows: its
+columns run along the tilt, which a flip would reverse)."""
+
+
+def symmetric_probabilities(net, kind: str, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
+    """The mean of the network's probabilities (N,) over each input's symmetric views
+    (:data:`SYMMETRIES`), in one batch: a score that does not depend on which of the
+    equivalent crops the sampler happened to cut."""
+    views = [np.asarray(crops)]
+    if "rows" in SYMMETRIES[kind]:
+        views += [v[..., ::-1, :] for v in views]
+    if "columns" in SYMMETRIES[kind]:
+        views += [v[..., :, ::-1] for v in views]
+    p = probabilities(net, np.concatenate(views), np.tile(scalars, (len(views), 1)))
+    return p.reshape(len(views), -1).mean(axis=0)
+
+
 def jaw_inputs(img: DepthImage, c: JawCandidates) -> tuple[np.ndarray, np.ndarray]:
     """(crops (N,CROP,CROP), scalars (N,2)) of jaw candidates: the crop relative to the
     jaw centre's depth; scalars: depth below the segment top / DEPTH_SCALE, opening /

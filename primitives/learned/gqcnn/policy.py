@@ -33,6 +33,7 @@ from primitives.learned.gqcnn.network import (
     probabilities,
     stacked,
     suction_inputs,
+    symmetric_probabilities,
 )
 from primitives.learned.gqcnn.sampler import (
     MAX_TILT,
@@ -69,6 +70,15 @@ can lift. Tried (results/image_pipeline/README.md, "The floor under the fingerti
 it lets in are tried more often than they hold. Recalibrated on its own training episodes
 it lost the same on the test heaps (singulate_first -5.5 points). So the check stays as it
 was."""
+
+SYMMETRIC_SCORING = False
+"""Whether a candidate's score is the mean of the network's probabilities over its crop's
+symmetric views (:func:`symmetric_probabilities`: four for a jaw, two for suction) instead
+of the one crop's. Tried (results/image_pipeline/README.md, "Scoring the symmetric crops"):
+at a first look it raised the jaws' within-segment ranking (ROC AUC 0.762 -> 0.781) and,
+recalibrated, the jaws lifted 3-5 points more often in the loop, but success did not move
+over 400 test heaps and perception with planning took 0.166 s a timestep instead
+of 0.116 s, so a candidate is scored on its one crop."""
 
 
 @dataclass(frozen=True)
@@ -179,7 +189,11 @@ class GQCNNPolicy:
         checkpoint's rollout calibration where it has one (see :func:`calibrated`)."""
         if len(crops) == 0:
             return np.zeros(0)
-        return calibrated(probabilities(self.net, crops, scalars), self.calibration)
+        if SYMMETRIC_SCORING:
+            p = symmetric_probabilities(self.net, self.kind, crops, scalars)
+        else:
+            p = probabilities(self.net, crops, scalars)
+        return calibrated(p, self.calibration)
 
     def plan(
         self,
