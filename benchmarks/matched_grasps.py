@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import sys
 from collections import Counter
 from pathlib import Path
@@ -57,7 +58,11 @@ PRIMITIVES = ("parallel_jaw", "suction")
 KINDS = {"parallel_jaw": "gqcnn-pj", "suction": "gqcnn-suction"}
 
 
-_MESH = GraspPlanner()  # its grasp database is kept across steps (the memo is per view)
+@functools.cache
+def mesh_planner() -> GraspPlanner:
+    """The one mesh planner of a run: its grasp database is kept across looks, scenes and
+    poses (its plans are memoised per view)."""
+    return GraspPlanner()
 
 
 def mesh_verdict(obs, primitive: str, object_id: int | None) -> float | None:
@@ -65,7 +70,7 @@ def mesh_verdict(obs, primitive: str, object_id: int | None) -> float | None:
     view with ground truth), or None where it finds none."""
     if object_id is None:
         return None
-    grasp, _ = _MESH.grasp(obs, object_id, primitive, "mesh")
+    grasp, _ = mesh_planner().grasp(obs, object_id, primitive, "mesh")
     return None if grasp is None else float(grasp.quality)
 
 
@@ -176,7 +181,7 @@ def first_look(count: int, seed: int) -> list[dict]:
         img = DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
         objects = obs.ground_truth.objects
         exact = b.observe_with_truth(noisy=False)  # the mesh planner's view (each try resets)
-        planner = GraspPlanner()
+        planner = mesh_planner()
         for mid, mask in plan_masks(obs, "learned"):
             obj = objects[int(np.argmax([int((o.modal & mask).sum()) for o in objects]))]
             for primitive, policy in policies.items():
@@ -216,7 +221,7 @@ def alone(models: list[str], poses: int) -> tuple[list[dict], list]:
                 exact = b.observe_with_truth(noisy=False)
                 img = DepthImage.of(obs.depth, obs.K, obs.T_world_camera, obs.bin.floor_z)
                 mask = obs.ground_truth.objects[0].modal
-                planner = GraspPlanner()
+                planner = mesh_planner()
                 for primitive, policy in policies.items():
                     image, _ = policy.plan(
                         img, obs.K, obs.T_world_camera, mask, 0, obs.bin.floor_z, seed=k

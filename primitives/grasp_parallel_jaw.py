@@ -28,6 +28,11 @@ from primitives.heightmap import Heightmap
 from primitives.types import Mesh, ParallelJawGrasp, vec3
 from primitives.wrench import antipodal_force_closure_batch
 
+MAX_FLOOR_RAISE = 0.008
+"""How far (m) a vertically descending gripper may ride up on the bin floor when its
+fingertips reach it, the pads still spanning the grasp (:func:`plan_parallel_jaw`'s
+default, and the image planner's depth check when it knows the floor)."""
+
 
 @dataclass(frozen=True)
 class ParallelJawSpec:
@@ -237,7 +242,7 @@ def plan_parallel_jaw(
     spec: ParallelJawSpec = ParallelJawSpec(),
     max_axis_tilt: float = math.radians(20.0),
     margin: float = 0.003,
-    max_floor_raise: float = 0.008,
+    max_floor_raise: float = MAX_FLOOR_RAISE,
     exclude: np.ndarray | None = None,
     exclude_radius: float = 0.01,
 ) -> tuple[ParallelJawGrasp | None, str]:

@@ -362,8 +362,7 @@ def test_the_jaws_depth_check_lets_fingertips_stop_on_the_floor():
     is clear; without the floor the floor itself counts as a hit. A 5 mm thing under a
     finger still collides, and a centre so low that the gripper would ride up more than
     MAX_FLOOR_RAISE is refused."""
-    from primitives.grasp_parallel_jaw import ParallelJawSpec
-    from primitives.learned.gqcnn.collision import MAX_FLOOR_RAISE
+    from primitives.grasp_parallel_jaw import MAX_FLOOR_RAISE, ParallelJawSpec
     from primitives.learned.gqcnn.depth import CROP_METRES, floor_crops_at
     from primitives.learned.gqcnn.sampler import JawCandidates
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from primitives.grasp_parallel_jaw import ParallelJawSpec
+from primitives.grasp_parallel_jaw import MAX_FLOOR_RAISE, ParallelJawSpec
 from primitives.learned.gqcnn.depth import (
     CROP_METRES,
     DEPTH_SCALE,
@@ -22,11 +22,6 @@ from primitives.learned.gqcnn.depth import (
 )
 from primitives.learned.gqcnn.sampler import JawCandidates
 from primitives.types import SuctionSpec
-
-MAX_FLOOR_RAISE = 0.008
-"""How far (m) the jaws may ride up on the bin floor when their fingertips reach it (the
-mesh planner's ``plan_parallel_jaw`` allows as much; the simulator's jaws stop on the
-floor and keep the planned grasp line)."""
 
 
 def jaw_clear(

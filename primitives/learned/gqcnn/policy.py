@@ -65,11 +65,11 @@ tips' depth minus the check's margin (8 mm) above the floor is refused, its fing
 'hitting' the floor, though the sampler proposes centres down to 6.5 mm and such grasps
 can lift. Tried (results/image_pipeline/README.md, "The floor under the fingertips"): on
 200 test heaps Largest-First + Pushing met two of issue 21's targets with it (suction
-89.4%, actions 1.03x ground truth's), but on 200 fresh heaps not, every tree's jaws lifted
-4-6 points less often, and over the 400 heaps singulate_first lost 3.75 points: the grasps
-it lets in are tried more often than they hold. Recalibrated on its own training episodes
-it lost the same on the test heaps (singulate_first -5.5 points). So the check stays as it
-was."""
+89.4%, actions 1.03x ground truth's), but on 200 fresh heaps not; on both sets every
+tree's jaws lifted 2-6 points less often, and over the 400 heaps singulate_first lost 3.75
+points: the grasps it lets in are tried more often than they hold. Recalibrated on its own
+training episodes it lost the same on the test heaps (singulate_first -5.5 points). So the
+check stays as it was."""
 
 SYMMETRIC_SCORING = False
 """Whether a candidate's score is the mean of the network's probabilities over its crop's
