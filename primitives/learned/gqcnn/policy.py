@@ -77,8 +77,8 @@ symmetric views (:func:`symmetric_probabilities`: four for a jaw, two for suctio
 of the one crop's. Tried (results/image_pipeline/README.md, "Scoring the symmetric crops"):
 at a first look it raised the jaws' within-segment ranking (ROC AUC 0.762 -> 0.781) and,
 recalibrated, the jaws lifted 3-5 points more often in the loop, but success did not move
-over 400 test heaps and perception with planning took 0.166 s a timestep instead
-of 0.116 s, so a candidate is scored on its one crop."""
+over 400 test heaps, and one plan takes 40 ms instead of 22 ms (benchmarks/plan_speed.py),
+so a candidate is scored on its one crop."""
 
 
 @dataclass(frozen=True)
