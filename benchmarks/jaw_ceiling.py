@@ -24,7 +24,7 @@ object lifted out, as in an image-mode episode). Prints:
   the segment's object is visible (its visible fraction, from the simulator: a
   diagnostic may read it; runs saved before it have no such column);
 - the within-segment ROC AUC of the same candidates scored on their symmetric crops
-  (``network.symmetric_probabilities``; runs saved before it have no such column).
+  (``GQCNNPolicy.predict(..., symmetric=True)``; runs saved before it have no such column).
 
 Measured 2026-12-24 (AMD EPYC, 2 cores, the shipped round-2 networks, ``--seed 8`` and
 ``--seed 9`` at 50 heaps; ``--json`` output in
@@ -52,13 +52,7 @@ from benchmarks.rows import read_json, write_json  # noqa: E402
 from bt_search.learning.grasps import first_look_plans  # noqa: E402
 from primitives.learned.checkpoint import default_path  # noqa: E402
 from primitives.learned.gqcnn import load_gqcnn  # noqa: E402
-from primitives.learned.gqcnn.calibration import calibrated  # noqa: E402
-from primitives.learned.gqcnn.network import (  # noqa: E402
-    jaw_inputs,
-    mask_inputs,
-    stacked,
-    symmetric_probabilities,
-)
+from primitives.learned.gqcnn.network import jaw_inputs, mask_inputs, stacked  # noqa: E402
 from primitives.learned.gqcnn.sampler import MaskGeometry, run_width  # noqa: E402
 
 CAUSES = ("lifted", "cannot hold", "hits the grasped object", "hits another", "other")
@@ -91,9 +85,7 @@ def samples(count: int, seed: int, others: int) -> list[dict]:
         crops, scal = jaw_inputs(img, c)  # the same candidates scored on their symmetric crops
         if policy.channels == 2:
             crops = stacked(crops, mask_inputs(img, c, mask))
-        q_sym = calibrated(
-            symmetric_probabilities(policy.net, "gqcnn-pj", crops, scal), policy.calibration
-        )
+        q_sym = policy.predict(crops, scal, symmetric=True)
         # heights above the floor of the jaw centre and of the segment's top under it
         centre_z = img.point(c.u, c.v, c.depth)[:, 2] - img.floor_z
         top_z = img.point(c.u, c.v, c.top)[:, 2] - img.floor_z

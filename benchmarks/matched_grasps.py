@@ -74,7 +74,7 @@ def mesh_verdict(obs, primitive: str, object_id: int | None) -> float | None:
     return None if grasp is None else float(grasp.quality)
 
 
-class _ExactLooks:
+class ExactLooks:
     """Wraps an image-mode backend: keeps each look's ground truth with the exact depth the
     sensor model was handed (no second rendering: one would move the static visuals and
     so the physics, and the episodes would no longer be the bench's)."""
@@ -105,7 +105,7 @@ def in_loop(tree_file: str, heaps_file: str, count: int) -> list[dict]:
     heaps = load_heaps(heaps_file)
     objects = (heaps.meta.get("object_set") or {}).get("name")
     backend = make_backend("pybullet", perception="image", object_set=objects)
-    looks = _ExactLooks(backend)
+    looks = ExactLooks(backend)
     verdicts: list[tuple[int | None, float | None]] = []
     start = backend.start
 

@@ -38,7 +38,7 @@ import primitives  # noqa: E402,F401  first: pins the CPU kernels before numpy l
 
 # isort: split
 
-from benchmarks.matched_grasps import _ExactLooks, mesh_planner  # noqa: E402
+from benchmarks.matched_grasps import ExactLooks, mesh_planner  # noqa: E402
 from bt_search.cli.common import make_backend  # noqa: E402
 from bt_search.language.loader import load_tree  # noqa: E402
 from bt_search.run.episode import run_episode  # noqa: E402
@@ -67,7 +67,7 @@ class TargetOracle(GraspPlanner):
 
     def __init__(
         self,
-        looks: _ExactLooks,
+        looks: ExactLooks,
         mode: str,
         every: bool = False,
         mesh: GraspPlanner | None = None,
@@ -99,9 +99,10 @@ def run(tree_file: str, heaps_file: str, count: int, mode: str, every: bool, out
     heaps = load_heaps(heaps_file)
     objects = (heaps.meta.get("object_set") or {}).get("name")
     backend = make_backend("pybullet", perception="image", object_set=objects)
-    looks = _ExactLooks(backend)
+    looks = ExactLooks(backend)
     planner = TargetOracle(looks, mode, every)
     tree = load_tree(tree_file)
+    label = f"{'every' if every else 'target'} grasps: {mode}"
     out.mkdir(parents=True, exist_ok=True)
     records = []
     try:
@@ -111,7 +112,7 @@ def run(tree_file: str, heaps_file: str, count: int, mode: str, every: bool, out
             rec["backend_options"] = {
                 "perception": "image",
                 "object_set": objects,
-                "oracle": f"{'every' if every else 'target'} grasps: {mode}",
+                "oracle": label,
             }
             if heaps.meta.get("object_set"):
                 rec["object_set"] = heaps.meta["object_set"]
@@ -129,8 +130,7 @@ def run(tree_file: str, heaps_file: str, count: int, mode: str, every: bool, out
         (out / "results.jsonl.gz").write_bytes(gzip.compress(text, 9, mtime=0))
     ok = [r for r in records if r["success"]]
     print(
-        f"{tree.name}, {'every' if every else 'target'} grasps {mode}: "
-        f"{len(ok)}/{len(records)} successes, "
+        f"{tree.name}, {label}: {len(ok)}/{len(records)} successes, "
         f"{sum(r['n_actions'] for r in ok) / max(1, len(ok)):.2f} actions a success; "
         f"plans {planner.counts}"
     )

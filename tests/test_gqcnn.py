@@ -420,3 +420,9 @@ def test_a_symmetric_score_is_the_same_for_every_equivalent_crop(kind):
         assert np.abs(cols - sym).max() > 1e-3
     mean = np.mean([probabilities(net, v, scal) for v in views], axis=0)
     np.testing.assert_allclose(sym, mean, atol=1e-6)
+    # the policy scores on them when asked (uncalibrated: the network's own probabilities)
+    policy = gq.GQCNNPolicy(net, kind)
+    np.testing.assert_allclose(policy.predict(crops, scal, symmetric=True), sym, atol=1e-6)
+    np.testing.assert_allclose(
+        policy.predict(crops, scal, symmetric=False), probabilities(net, crops, scal), atol=1e-6
+    )

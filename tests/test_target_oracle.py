@@ -42,7 +42,7 @@ def test_a_segment_shows_the_object_with_most_of_its_pixels_if_it_has_a_quarter(
 def test_the_oracle_plans_the_targets_grasps_with_the_mesh_planner(grasp_cache):
     backend = PybulletBackend(perception="image", masks="true", split="test")
     try:
-        looks = oracle["_ExactLooks"](backend)
+        looks = oracle["ExactLooks"](backend)
         backend.reset(backend.generate_heap(6, 4))  # its target: suction, no jaw grasp
         obs = backend.observe()
         truth = looks.latest

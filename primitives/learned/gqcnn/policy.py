@@ -184,12 +184,16 @@ class GQCNNPolicy:
         cal = self.meta.get("calibration")
         self.calibration = (float(cal[0]), float(cal[1])) if cal and len(cal) == 2 else None
 
-    def predict(self, crops: np.ndarray, scalars: np.ndarray) -> np.ndarray:
+    def predict(
+        self, crops: np.ndarray, scalars: np.ndarray, symmetric: bool | None = None
+    ) -> np.ndarray:
         """Probability of success (N,) of each input: the network's, mapped through the
-        checkpoint's rollout calibration where it has one (see :func:`calibrated`)."""
+        checkpoint's rollout calibration where it has one (see :func:`calibrated`).
+        ``symmetric``: score each input on its crop's symmetric views
+        (:func:`symmetric_probabilities`); None: as :data:`SYMMETRIC_SCORING` says."""
         if len(crops) == 0:
             return np.zeros(0)
-        if SYMMETRIC_SCORING:
+        if SYMMETRIC_SCORING if symmetric is None else symmetric:
             p = symmetric_probabilities(self.net, self.kind, crops, scalars)
         else:
             p = probabilities(self.net, crops, scalars)
